@@ -1,23 +1,52 @@
-# Forbal Console. `make run` and `make test` work on a fresh machine with nothing but the repo.
-PYTHON ?= python3
-VENV   ?= .venv
-PY     := $(VENV)/bin/python
-PIP    := $(VENV)/bin/pip
-STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | md5sum | cut -c1-8)
+# Forbal Console. `make run` and `make test` work on a fresh machine with nothing but the repo and
+# Python 3.11: uv is bootstrapped from PyPI into a tool venv, and every package comes from uv.lock.
+PYTHON     ?= python3
+VENV       ?= .venv
+TOOLS      ?= .tools
+UV_VERSION := 0.13.15
+UV         := $(TOOLS)/bin/uv
+PY         := $(VENV)/bin/python
 
-.PHONY: run test lint typecheck pytest bench clean venv system-deps
+# uv installs into our .venv, with the interpreter given (it never downloads a Python).
+export UV_PROJECT_ENVIRONMENT := $(abspath $(VENV))
+export UV_PYTHON := $(PYTHON)
+export UV_PYTHON_DOWNLOADS := never
 
-$(PY):
-	$(PYTHON) -m venv $(VENV)
-	$(PIP) install --quiet --upgrade pip
+RUN_STAMP  := $(VENV)/.synced-run
+TEST_STAMP := $(VENV)/.synced-test
 
-$(STAMP): $(PY) pyproject.toml
-	$(PIP) install --quiet -e ".[test]"
-	touch $(STAMP)
+.PHONY: run test lint typecheck pytest bench clean venv lock lock-check system-deps
 
-venv: $(STAMP)
+$(UV):
+	$(PYTHON) -m venv $(TOOLS)
+	$(TOOLS)/bin/pip install --quiet --disable-pip-version-check "uv==$(UV_VERSION)"
 
-run: $(STAMP)
+# The lock must describe pyproject.toml as committed; `make lock` is the only thing that moves it.
+lock-check: $(UV)
+	@$(UV) lock --check --quiet || { \
+		echo "error: uv.lock does not match pyproject.toml." >&2; \
+		echo "       Run 'make lock' and commit uv.lock with the pyproject.toml change." >&2; \
+		exit 1; }
+
+# Refresh the lock on purpose: after editing dependencies in pyproject.toml, or to take newer
+# releases (`make lock UPGRADE=1`). Commit uv.lock with it.
+lock: $(UV)
+	$(UV) lock $(if $(UPGRADE),--upgrade)
+
+# Runtime only; --inexact keeps test tools a previous `make test` installed.
+$(RUN_STAMP): $(UV) pyproject.toml uv.lock
+	@$(MAKE) --no-print-directory lock-check
+	$(UV) sync --frozen --inexact --quiet
+	@touch $@
+
+$(TEST_STAMP): $(UV) pyproject.toml uv.lock
+	@$(MAKE) --no-print-directory lock-check
+	$(UV) sync --frozen --extra test --quiet
+	@touch $@ $(RUN_STAMP)
+
+venv: $(TEST_STAMP)
+
+run: $(RUN_STAMP)
 	$(VENV)/bin/forbal up
 
 # System packages the test suite needs: Debian's Chromium for the browser tests (Playwright drives
@@ -29,20 +58,20 @@ system-deps:
 		$$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium >/dev/null; \
 	fi
 
-lint: $(STAMP)
+lint: $(TEST_STAMP)
 	$(VENV)/bin/ruff check forbal_core backend frontend tests bench
 	$(VENV)/bin/ruff format --check forbal_core backend frontend tests bench
 
-typecheck: $(STAMP)
+typecheck: $(TEST_STAMP)
 	$(VENV)/bin/mypy
 
-pytest: $(STAMP) system-deps
+pytest: $(TEST_STAMP) system-deps
 	$(PY) -m pytest -q
 
-test: lint typecheck pytest
+test: lock-check lint typecheck pytest
 
-bench: $(STAMP)
+bench: $(TEST_STAMP)
 	for f in bench/bench_*.py; do echo "== $$f"; $(PY) $$f || exit 1; done
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache build *.egg-info
+	rm -rf $(VENV) $(TOOLS) .pytest_cache .mypy_cache .ruff_cache build *.egg-info

@@ -208,8 +208,8 @@ def plan(body: PlanRequest, svc: Svc) -> dict[str, Any]:
     if result.feasible and traj is not None:
         summary, arrays = predicted(svc, traj, config, max_points=body.max_points)
     elif traj is not None:
-        idx = np.unique(np.linspace(0, traj.n_samples - 1, min(traj.n_samples, body.max_points)))
-        idx = idx.round().astype(int)
+        n_points = min(traj.n_samples, body.max_points)
+        idx = np.unique(np.linspace(0, traj.n_samples - 1, n_points).round().astype(np.intp))
         arrays = {
             "t_s": _nums(traj.t_s[idx]),
             "pose": _nums(traj.pose[idx]),
