@@ -85,3 +85,8 @@ class BalanceError(ForbalError):
 
 class DriverError(ForbalError):
     """A motor driver failed (communication, hardware error, vanished port)."""
+
+
+class UrdfError(ForbalError):
+    """A URDF/xacro file cannot be read, is not a Forbal five-bar, or lacks a needed element
+    (``where`` names the element, e.g. ``link[name=link11]/inertial``)."""
