@@ -132,6 +132,7 @@ class Controller(MotionCommandsMixin, CycleMixin):
         self._cond = threading.Condition()
         self._stop_event = threading.Event()
         self._estop_event = threading.Event()
+        self.estop_by: str | None = None  # who pressed e-stop (shown while in estop)
         self._thread: threading.Thread | None = None
         self._opened_driver = False
         self._t0 = time.monotonic()
@@ -313,12 +314,19 @@ class Controller(MotionCommandsMixin, CycleMixin):
 
         self._submit(apply)
 
-    def estop(self) -> None:
+    def estop(self, *, by: str | None = None) -> None:
         """Emergency stop from any mode, at the next cycle: hold the goal (or torque off with
-        ``estop_torque_off``), abort a run. Only :meth:`reset` leaves it."""
+        ``estop_torque_off``), abort a run. Only :meth:`reset` leaves it.
+
+        Args:
+            by: Who pressed it (client name and address); snapshots carry it as ``estop_by``
+                while in e-stop. A second press while stopped keeps the first name.
+        """
+        if self._mode is not Mode.ESTOP:
+            self.estop_by = by
         if not self.running:
             self._do_estop(self._snap.t)
-            self._publish(dataclasses.replace(self._snap, mode=self._mode))
+            self._publish(dataclasses.replace(self._snap, mode=self._mode, estop_by=by))
             return
         seq = self._snap.seq
         self._estop_event.set()

@@ -71,6 +71,7 @@ class CycleMixin:
     meter: LoopMeter
     recorder: Recorder | None
     estop_torque_off: bool
+    estop_by: str | None
     _estop_event: threading.Event
     _snap: StateSnapshot
 
@@ -396,4 +397,5 @@ class CycleMixin:
             run=self._run.info() if self._run is not None else self._run_info,
             motion=self._motion_info,
             faults=self._faults,
+            estop_by=self.estop_by if self._mode is Mode.ESTOP else None,
         )

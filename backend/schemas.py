@@ -112,6 +112,12 @@ class CounterMassRequest(_Request):
     config: CounterMassConfig
 
 
+class EstopRequest(_Request):
+    """Optional body of ``POST /api/estop``: who presses it (shown to every client)."""
+
+    by: str | None = Field(default=None, max_length=200, description="e.g. 'console tab 3'")
+
+
 class CommandOut(_Response):
     """A command was done; ``mode`` is the controller mode afterwards."""
 
@@ -358,3 +364,4 @@ class StateMessage(_Response):
     run: dict[str, Any] | None
     faults: list[dict[str, Any]]
     loop: dict[str, Any]
+    estop_by: str | None = None

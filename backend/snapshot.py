@@ -238,6 +238,8 @@ class StateSnapshot:
         motion: The current or last jog/move, None if there was none since the last mode change.
         faults: Active faults (empty unless mode is ``fault``).
         loop: Loop timing.
+        estop_by: Who pressed e-stop (the client's name and address) while in ``estop``,
+            else None.
     """
 
     robot: str
@@ -265,6 +267,7 @@ class StateSnapshot:
     run: RunInfo | None = None
     motion: MotionInfo | None = None
     faults: tuple[Fault, ...] = field(default_factory=tuple)
+    estop_by: str | None = None
 
     def wrench_dict(self) -> dict[str, float]:
         """The wrench by component name ``{Fx, Fy, Fz, Mx, My, Mz}``."""
@@ -301,6 +304,7 @@ class StateSnapshot:
             "motion": None if self.motion is None else self.motion.to_dict(),
             "faults": [f.to_dict() for f in self.faults],
             "loop": self.loop.to_dict(),
+            "estop_by": self.estop_by,
         }
 
     @cached_property

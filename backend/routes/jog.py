@@ -12,10 +12,12 @@ import dataclasses
 import time
 from typing import Any
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, Request
 
 from backend.routes import Services, Svc, require_control, require_estop
-from backend.schemas import CommandOut, EnableRequest, JogRequest, MoveRequest
+from backend.schemas import CommandOut, EnableRequest, EstopRequest, JogRequest, MoveRequest
+from backend.security import LEASE_HEADER, clean_client_name
+from forbal_core.errors import ForbalError
 
 router = APIRouter(tags=["commands"])
 
@@ -67,12 +69,29 @@ def torque(body: EnableRequest, svc: Svc) -> dict[str, Any]:
     return _done(svc, t0)
 
 
+def _who(request: Request, svc: Services, body: EstopRequest | None) -> str:
+    """``console tab 3 (lab-pc) at 127.0.0.1``: the name the client gave (its body's ``by``,
+    else its lease's name) and its address."""
+    host = svc.access.client_host(request)
+    name = body.by if body is not None and body.by else None
+    if name is None:
+        lease = svc.access.leases.holder()
+        if lease is not None and request.headers.get(LEASE_HEADER) == lease.id:
+            name = lease.client_name
+    try:
+        return f"{clean_client_name(name)} at {host}" if name else host
+    except ForbalError:  # nothing printable in the name: the address alone
+        return host
+
+
 @router.post("/api/estop", response_model=CommandOut, dependencies=[Depends(require_estop)])
-def estop(svc: Svc) -> dict[str, Any]:
+def estop(request: Request, svc: Svc, body: EstopRequest | None = None) -> dict[str, Any]:
     """Emergency stop from any mode: hold position (or torque off if so configured) and abort a
-    run. Needs no lease: any client with the token, or any loopback client, may stop the arm."""
+    run. Needs no lease: any client with the token, or any loopback client, may stop the arm.
+    The state's ``estop_by`` names who pressed it (``by`` of the body, else the lease's name,
+    and the client's address) until reset."""
     t0 = time.monotonic()
-    svc.controller.estop()
+    svc.controller.estop(by=_who(request, svc, body))
     return _done(svc, t0)
 
 

@@ -176,14 +176,35 @@ def test_freedrive_and_torque(live_server: LiveServer, ctl: httpx.Client) -> Non
 def test_estop_holds_and_blocks_until_reset(live_server: LiveServer, ctl: httpx.Client) -> None:
     live_server.wait_state(_idle)
     ctl.post("/api/jog", json={"space": "joint", "axis": "q11", "velocity": 0.5})
+    assert live_server.state()["estop_by"] is None
     r = ctl.post("/api/estop")
     assert r.status_code == 200 and r.json()["mode"] == "estop"
     held = live_server.state()["q_goal"]
     time.sleep(0.3)
     st = live_server.state()
     assert st["mode"] == "estop" and st["q_goal"] == held and st["torque_enabled"]
+    # Every client is told who pressed it: the lease holder's name and its address.
+    assert st["estop_by"] == "jog-tests at 127.0.0.1"
     r = ctl.post("/api/jog", json={"space": "joint", "axis": "q11", "step": 0.05})
     assert r.status_code == 409 and "estop" in error_of(r)["message"]
     assert ctl.post("/api/reset").json()["mode"] == "idle"
+    assert live_server.state()["estop_by"] is None
     assert ctl.post("/api/jog", json={"space": "joint", "axis": "q11", "step": 0.02}).is_success
     live_server.wait_state(_idle)
+
+
+def test_estop_names_who_pressed_it(live_server: LiveServer, ctl: httpx.Client) -> None:
+    live_server.wait_state(_idle)
+    anon = httpx.Client(base_url=live_server.base_url, timeout=30.0)
+    r = anon.post("/api/estop", json={"by": "console tab 7 (lab\npc)"})
+    assert r.status_code == 200, r.text
+    assert live_server.state()["estop_by"] == "console tab 7 (lab pc) at 127.0.0.1"
+    anon.post("/api/estop", json={"by": "someone else"})  # a second press keeps the first name
+    assert live_server.state()["estop_by"].startswith("console tab 7")
+    assert anon.post("/api/estop", json={"by": 3}).status_code == 422  # a bad body changes nothing
+    assert ctl.post("/api/reset").json()["mode"] == "idle"
+    assert live_server.state()["estop_by"] is None
+    assert anon.post("/api/estop").status_code == 200  # no body, no lease: the address
+    assert live_server.state()["estop_by"] == "127.0.0.1"
+    assert ctl.post("/api/reset").json()["mode"] == "idle"
+    anon.close()
