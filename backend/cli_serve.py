@@ -85,6 +85,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="e-stop switches torque off instead of holding position",
     )
     parser.add_argument(
+        "--allowed-host",
+        dest="allowed_hosts",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="another name clients reach this server by (Host header; repeatable; '*.domain' "
+        "patterns allowed); loopback names, the bind host and this machine's name always are",
+    )
+    parser.add_argument(
+        "--allowed-origin",
+        dest="allowed_origins",
+        action="append",
+        default=None,
+        metavar="ORIGIN",
+        help="a browser origin besides the server's own that may send commands "
+        "(e.g. https://console.lab.example; repeatable)",
+    )
+    parser.add_argument(
+        "--trusted-proxy",
+        dest="trusted_proxies",
+        action="append",
+        default=None,
+        metavar="ADDR",
+        help="address or network of a reverse proxy whose X-Forwarded-For/-Proto headers are "
+        "believed (repeatable; default none: proxy headers are ignored)",
+    )
+    parser.add_argument(
         "--log-level",
         default="info",
         choices=("critical", "error", "warning", "info", "debug"),
@@ -125,6 +152,9 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         "counter_masses",
         "lease_timeout_s",
         "estop_torque_off",
+        "allowed_hosts",
+        "allowed_origins",
+        "trusted_proxies",
     )
     return Settings.load(**{n: getattr(args, n, None) for n in names})
 
@@ -199,6 +229,10 @@ def run(args: argparse.Namespace) -> int:
         ws="websockets-sansio",
         ws_max_size=64 * 1024,
         ws_per_message_deflate=False,
+        # X-Forwarded-For/-Proto only from the configured proxies (uvicorn would otherwise
+        # believe any loopback peer, e.g. a local script claiming to be a remote client)
+        proxy_headers=bool(settings.trusted_proxies),
+        forwarded_allow_ips=list(settings.trusted_proxies),
     )
     server = uvicorn.Server(config)
     sock = listening_socket(settings.host, settings.port)

@@ -21,7 +21,13 @@ counter_masses             FORBAL_COUNTER_MASSES       the robot file's default
 estop_torque_off           FORBAL_ESTOP_TORQUE_OFF     false (e-stop holds position)
 jog_timeout_s              FORBAL_JOG_TIMEOUT_S        0.25
 ws_default_rate_hz         FORBAL_WS_RATE_HZ           50
+allowed_hosts              FORBAL_ALLOWED_HOSTS        none (loopback names, the bind host and
+                                                       this machine's name are always allowed)
+allowed_origins            FORBAL_ALLOWED_ORIGINS      none (same-origin requests only)
+trusted_proxies            FORBAL_TRUSTED_PROXIES      none (proxy headers are ignored)
 =========================  ==========================  ==========================================
+
+List settings take comma-separated values in the environment (``FORBAL_ALLOWED_HOSTS=a,b``).
 
 Binding to a host other than loopback without an operator token is refused
 (:class:`SettingsError`): an open port would let anyone on the network move the arm.
@@ -31,11 +37,20 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
+from urllib.parse import urlsplit
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from forbal_core.errors import ForbalError
 from forbal_core.programs_io import MAX_FILE_BYTES
@@ -61,7 +76,18 @@ ENV_VARS: dict[str, str] = {
     "FORBAL_ESTOP_TORQUE_OFF": "estop_torque_off",
     "FORBAL_JOG_TIMEOUT_S": "jog_timeout_s",
     "FORBAL_WS_RATE_HZ": "ws_default_rate_hz",
+    "FORBAL_ALLOWED_HOSTS": "allowed_hosts",
+    "FORBAL_ALLOWED_ORIGINS": "allowed_origins",
+    "FORBAL_TRUSTED_PROXIES": "trusted_proxies",
 }
+
+#: A host name or a ``*.domain`` pattern (letters, digits, ``-``, ``_``; no port).
+_HOST_PATTERN = re.compile(
+    r"(\*\.)?[a-z0-9_]([a-z0-9_-]*[a-z0-9_])?(\.[a-z0-9_]([a-z0-9_-]*[a-z0-9_])?)*"
+)
+
+#: Settings given as comma-separated lists in the environment.
+LIST_SETTINGS = ("allowed_hosts", "allowed_origins", "trusted_proxies")
 
 
 class SettingsError(ForbalError):
@@ -109,6 +135,15 @@ class Settings(BaseModel):
         estop_torque_off: E-stop switches torque off instead of holding position.
         jog_timeout_s: A continuous jog stops this long after its last command, s.
         ws_default_rate_hz: State stream rate when the client asks for none, Hz.
+        allowed_hosts: More names (or ``*.domain`` patterns, or IP addresses) that requests may
+            carry in their ``Host`` header, besides loopback names, the bind host and this
+            machine's name; any other Host is refused with 421 (DNS rebinding protection, see
+            :mod:`backend.http_guard`).
+        allowed_origins: Browser origins (``https://console.lab.example``) besides the server's
+            own that may send state-changing requests and open the state stream.
+        trusted_proxies: Addresses or networks of reverse proxies whose ``X-Forwarded-For`` /
+            ``X-Forwarded-Proto`` headers are believed; empty (default): they are ignored and
+            the client address is the TCP peer's.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -129,6 +164,46 @@ class Settings(BaseModel):
     estop_torque_off: bool = False
     jog_timeout_s: float = Field(default=0.25, gt=0.0, le=5.0)
     ws_default_rate_hz: float = Field(default=50.0, gt=0.0, le=1000.0)
+    allowed_hosts: tuple[str, ...] = ()
+    allowed_origins: tuple[str, ...] = ()
+    trusted_proxies: tuple[str, ...] = ()
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _hosts(cls, values: tuple[str, ...]) -> tuple[str, ...]:
+        out = []
+        for raw in values:
+            name = raw.strip().lower().rstrip(".")
+            if _is_ip(name.strip("[]")):
+                name = str(ipaddress.ip_address(name.strip("[]")))
+            elif not _HOST_PATTERN.fullmatch(name):
+                raise ValueError(
+                    f"{raw!r} is not a host name, '*.domain' pattern or IP address (no port)"
+                )
+            out.append(name)
+        return tuple(out)
+
+    @field_validator("allowed_origins")
+    @classmethod
+    def _origins(cls, values: tuple[str, ...]) -> tuple[str, ...]:
+        out = []
+        for raw in values:
+            origin = raw.strip().lower().rstrip("/")
+            parts = urlsplit(origin)
+            if parts.scheme not in ("http", "https") or not parts.hostname or parts.path:
+                raise ValueError(f"{raw!r} is not an origin like 'https://host[:port]'")
+            out.append(origin)
+        return tuple(out)
+
+    @field_validator("trusted_proxies")
+    @classmethod
+    def _proxies(cls, values: tuple[str, ...]) -> tuple[str, ...]:
+        for raw in values:
+            try:
+                ipaddress.ip_network(raw.strip(), strict=False)
+            except ValueError:
+                raise ValueError(f"{raw!r} is not an IP address or network (CIDR)") from None
+        return tuple(v.strip() for v in values)
 
     @model_validator(mode="after")
     def _check(self) -> Settings:
@@ -194,8 +269,19 @@ class Settings(BaseModel):
             ) from exc
 
 
+def _is_ip(text: str) -> bool:
+    try:
+        ipaddress.ip_address(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _env_value(name: str, raw: str) -> Any:
-    """Environment text to the setting's type (booleans accept 1/0, true/false, yes/no)."""
+    """Environment text to the setting's type (booleans accept 1/0, true/false, yes/no; lists
+    are comma-separated)."""
+    if name in LIST_SETTINGS:
+        return tuple(item.strip() for item in raw.split(",") if item.strip())
     if name == "estop_torque_off":
         low = raw.strip().lower()
         if low in ("1", "true", "yes", "on"):

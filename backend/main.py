@@ -23,6 +23,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from backend.config import Settings
 from backend.controller import Controller
 from backend.errors import PayloadTooLarge, install_error_handlers
+from backend.http_guard import HttpGuard
 from backend.hub import Hub
 from backend.recorder import RunRecorder
 from backend.routes import Services, routers
@@ -194,4 +195,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for router in routers():
         app.include_router(router)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(HttpGuard, settings=settings)  # outermost: before anything is read
     return app
