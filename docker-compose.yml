@@ -5,14 +5,16 @@
 #
 # The backend listens on all interfaces inside its container, which it refuses without an
 # operator token (anyone on the network could move the arm): set FORBAL_TOKEN. The console gets
-# the same token and passes it on. Runs and programs live in the `forbal-data` volume.
+# the same token and passes it on; it reaches the backend by its service name, which the backend
+# must accept as a Host (--allowed-host backend; other names get 421, against DNS rebinding).
+# Runs and programs live in the `forbal-data` volume.
 # Defaults: the simulated Forbal-2. For the real arm see the hardware variant at the end.
 
 services:
   backend:
     build: .
     image: forbal-console:latest
-    command: ["forbal", "serve", "--host", "0.0.0.0", "--port", "8000", "--data", "/data"]
+    command: ["forbal", "serve", "--host", "0.0.0.0", "--port", "8000", "--data", "/data", "--allowed-host", "backend"]
     environment:
       FORBAL_TOKEN: "${FORBAL_TOKEN:?set FORBAL_TOKEN (at least 8 characters)}"
       FORBAL_ROBOT: "${FORBAL_ROBOT:-forbal2}"
@@ -58,7 +60,7 @@ volumes:
 #  backend:
 #    build: .
 #    image: forbal-console:latest
-#    command: ["forbal", "serve", "--host", "0.0.0.0", "--port", "8000", "--data", "/data", "--driver", "dynamixel", "--serial-port", "/dev/ttyUSB0"]
+#    command: ["forbal", "serve", "--host", "0.0.0.0", "--port", "8000", "--data", "/data", "--allowed-host", "backend", "--driver", "dynamixel", "--serial-port", "/dev/ttyUSB0"]
 #    devices:
 #      - "/dev/ttyUSB0:/dev/ttyUSB0"
 #    group_add:
