@@ -35,7 +35,7 @@ from forbal_core.dynamics import inverse_dynamics
 from forbal_core.errors import BalanceError
 from forbal_core.experiments_metrics import RunRecord, metric_reductions, run_metrics
 from forbal_core.programs import Program, validate_program
-from forbal_core.robot import Body, Robot
+from forbal_core.robot import Body, Inertia, Robot, rpy_matrix
 
 #: Body a payload replaces by default, per variant.
 DEFAULT_PAYLOAD_BODY = {"forbal2": "ee", "forbal5": "implement"}
@@ -80,13 +80,20 @@ def payload_body(robot: Robot, payload: Payload) -> tuple[str, Body]:
     name = payload.body or DEFAULT_PAYLOAD_BODY[robot.variant]
     old = robot.bodies.get(name)
     frame = payload.frame or (old.frame if old else DEFAULT_PAYLOAD_BODY[robot.variant])
+    inertia: Inertia
+    rpy = [0.0, 0.0, 0.0]
     if payload.inertia_kg_m2 is not None:
-        inertia = [float(v) for v in payload.inertia_kg_m2]
+        inertia = Inertia.model_validate([float(v) for v in payload.inertia_kg_m2])
     elif old is not None and old.mass_kg > 0.0:
-        inertia = [float(v) * payload.mass_kg / old.mass_kg for v in old.inertia_kg_m2]
+        # The old body's tensor (and its data frame) scaled by mass: same shape, other material.
+        inertia = old.inertia_kg_m2.scaled(payload.mass_kg / old.mass_kg)
+        rpy = list(old.rpy_rad)
+        com = np.linalg.solve(rpy_matrix(rpy), com)  # the payload CoM is given in `frame`
     else:
-        inertia = [payload.mass_kg * 2.0 * CUBE_SIDE_M**2 / 12.0] * 3
-    body = Body(frame=frame, mass_kg=payload.mass_kg, com_m=com.tolist(), inertia_kg_m2=inertia)
+        inertia = Inertia.model_validate([payload.mass_kg * 2.0 * CUBE_SIDE_M**2 / 12.0] * 3)
+    body = Body(
+        frame=frame, mass_kg=payload.mass_kg, com_m=com.tolist(), inertia_kg_m2=inertia, rpy_rad=rpy
+    )
     return name, body
 
 

@@ -244,9 +244,9 @@ class DynamicsModel:
         lead, (q_, qd_) = self._arrays(q=q, qd=qd)
         mm = mass_model(self.robot, self.counter_masses_kg)
         bm = body_motion(self.robot, mm, q_, qd_)
-        wb = mtv(bm.R, bm.w)  # body axes, where the inertia is diagonal
+        wb = mtv(bm.R, bm.w)  # frame axes, where the inertia tensor is given
         T = 0.5 * np.einsum("b,nbi,nbi->n", mm.mass_kg, bm.v, bm.v)
-        T += 0.5 * np.einsum("bi,nbi,nbi->n", mm.inertia_kg_m2, wb, wb)
+        T += 0.5 * np.einsum("bij,nbi,nbj->n", mm.inertia_kg_m2, wb, wb)
         T += 0.5 * (self.reflected_inertia_kg_m2 * qd_**2).sum(axis=-1)
         return T.reshape(lead)
 
@@ -264,7 +264,7 @@ class DynamicsModel:
         bm = body_motion(self.robot, mm, q_, qd_)
         m = mm.mass_kg[:, None]
         P = (m * bm.v).sum(axis=-2)
-        Iw = mv(bm.R, mm.inertia_kg_m2 * mtv(bm.R, bm.w))
+        Iw = mv(bm.R, np.einsum("bij,nbj->nbi", mm.inertia_kg_m2, mtv(bm.R, bm.w)))
         H = (cross(bm.r, m * bm.v) + Iw).sum(axis=-2)
         return P.reshape(*lead, 3), H.reshape(*lead, 3)
 

@@ -80,7 +80,7 @@ def lump(robot: Robot, counter_masses: str | dict[str, float] | None) -> Lumped:
         J = np.zeros((3, 3))
         for mb, cb, Ib in zip(m_b, c_b, mm.inertia_kg_m2[idx], strict=True):
             d = cb - c
-            J += np.diag(Ib) + mb * (d @ d * np.eye(3) - np.outer(d, d))
+            J += Ib + mb * (d @ d * np.eye(3) - np.outer(d, d))
         mass.append(m)
         com.append(c)
         inertia.append(J)

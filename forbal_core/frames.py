@@ -3,20 +3,26 @@
 Kinematics (joint positions for drawing), force balance (centre of mass) and dynamics (body
 accelerations) all read the frames computed here, so they cannot disagree.
 
-Because the base joints coincide and the links are equal, the five-bar is a parallelogram: link 12
-stays parallel to link 21 and link 22 parallel to link 11. Every frame is then a simple function
-of the two absolute link angles ``a11 = -q11`` and ``a21 = q21`` (measured in the x-z plane from
-+x towards +z), plus, on Forbal-5, the mount rotation ``q0`` about z and the EE-motor joints.
+Because the base joints share an axis and the links are equal, the five-bar is a parallelogram:
+link 12 stays parallel to link 21 and link 22 parallel to link 11. Every frame is then a simple
+function of the two absolute link angles ``a11 = -q11`` and ``a21 = q21`` (measured in the x-z
+plane from +x towards +z), plus, on Forbal-5, the mount rotation ``q0`` about z and the EE-motor
+joints. The links do not share a plane (the authors' arm: links 11/12 at y = -43.1 mm, links
+21/22 at +43.1 mm, p_c at +2.1 mm): every origin carries its plane's y.
 
-Frames (origin; orientation), in the mount frame B (= O on Forbal-2), with u(a) = (cos a, 0, sin a):
+Frames (origin; orientation), in the mount frame B (= O on Forbal-2), with
+u(a) = (cos a, 0, sin a), ``y11, y21`` the joint planes (``geometry.joint_y_m``), ``y_c`` the y of
+p_c and ``e_y`` = (0, 1, 0):
 
 * ``base``: O; identity (does not move).
-* ``mount``: O; Rz(q0) (Forbal-5 only).
-* ``link11``: p_b; P(a11).          ``link21``: p_b; P(a21).
-* ``link12``: p_b + l u(a11); P(a21).  ``link22``: p_b + l u(a21); P(a11).
-* ``ee``: p_c = p_b + l u(a21) + l u(a11); P(a11).
-* ``motor``: p_e = p_c + l_e u(a11); P(a_m) with a_m = a11 + q3 = q3 - q11 (the pitch).
-* ``implement``: p_e + P(a_m) p_me; P(a_m) Rz(-q4) (joint 4 turns about -z_M, so yaw = q0 - q4).
+* ``mount``: (0, 0, mount_height); Rz(q0) (Forbal-5 only).
+* ``link11``: p_b + y11 e_y; P(a11).            ``link21``: p_b + y21 e_y; P(a21).
+* ``link12``: p_b + y11 e_y + l u(a11); P(a21).  ``link22``: p_b + y21 e_y + l u(a21); P(a11).
+* ``ee``: p_c = p_b + y_c e_y + l u(a21) + l u(a11); P(a11).
+* ``motor``: joint 3 = p_c + l_e u(a11) + tool_y_offset e_y; P(a_m) with the pitch
+  a_m = a11 - q3 = -q11 - q3 (joint 3 turns about -y: the authors' q3 = -q11 - pitch).
+* ``implement``: joint 4 = joint 3 + P(a_m) p_me; P(a_m) Rz(q4) (joint 4 turns about z_M, which is
+  vertical at pitch 0, so yaw = q0 + q4: the authors' q4 = yaw - q0).
 
 where P(a) has columns x = u(a), y = (0, 1, 0), z = (-sin a, 0, cos a), i.e. the right-handed
 rotation by -a about y.
@@ -141,12 +147,16 @@ def frame_motion(
     qd = np.zeros_like(q) if qd is None else np.broadcast_to(_as_q(robot, qd, "qd"), q.shape)
     qdd = np.zeros_like(q) if qdd is None else np.broadcast_to(_as_q(robot, qdd, "qdd"), q.shape)
     J, Jd, Jdd = _split(robot, q), _split(robot, qd), _split(robot, qdd)
-    l = robot.geometry.link_length_m
-    le = robot.geometry.tool_extension_m
-    pbx, pbz = robot.geometry.base_point_m
+    g = robot.geometry
+    l = g.link_length_m
+    le = g.tool_extension_m
+    pbx, pbz = g.base_point_m
+    y11, y21 = g.joint_y_m
     shape = q.shape[:-1]
     zeros3 = np.zeros((*shape, 3))
-    p_b = np.broadcast_to(np.array([pbx, 0.0, pbz]), (*shape, 3))
+
+    def at_y(y: float) -> Array:
+        return np.broadcast_to(np.array([pbx, y, pbz]), (*shape, 3))
 
     # Absolute angles and their rates in the five-bar plane.
     ang = {"a11": -J["q11"], "a21": J["q21"]}
@@ -157,7 +167,7 @@ def frame_motion(
         angd["am"] = Jd["q3"] - Jd["q11"]
         angdd["am"] = Jdd["q3"] - Jdd["q11"]
 
-    def point(terms: list[tuple[float, str]], offset: Array = p_b) -> tuple[Array, Array, Array]:
+    def point(terms: list[tuple[float, str]], offset: Array) -> tuple[Array, Array, Array]:
         """Origin = offset + sum(L * u(angle)) with its velocity and acceleration in B."""
         p, v, a = offset.copy(), zeros3.copy(), zeros3.copy()
         for length, k in terms:
@@ -168,20 +178,21 @@ def frame_motion(
             a = a + length * (add * n - ad**2 * u)
         return p, v, a
 
-    # Planar frames: (origin terms, orientation angle).
-    planar: dict[str, tuple[list[tuple[float, str]], str]] = {
-        "link11": ([], "a11"),
-        "link21": ([], "a21"),
-        "link12": ([(l, "a11")], "a21"),
-        "link22": ([(l, "a21")], "a11"),
-        "ee": ([(l, "a21"), (l, "a11")], "a11"),
+    # Planar frames: (origin terms, orientation angle, y of the origin's plane).
+    yc = g.closed_loop_y_m
+    planar: dict[str, tuple[list[tuple[float, str]], str, float]] = {
+        "link11": ([], "a11", y11),
+        "link21": ([], "a21", y21),
+        "link12": ([(l, "a11")], "a21", y11),
+        "link22": ([(l, "a21")], "a11", y21),
+        "ee": ([(l, "a21"), (l, "a11")], "a11", yc),
     }
     if robot.is_spatial:
-        planar["motor"] = ([(l, "a21"), (l + le, "a11")], "am")
+        planar["motor"] = ([(l, "a21"), (l + le, "a11")], "am", g.tool_y_m)
 
     local: dict[str, tuple[Array, Array, Array, Array, Array, Array]] = {}
-    for name, (terms, k) in planar.items():
-        p, v, a = point(terms)
+    for name, (terms, k, y) in planar.items():
+        p, v, a = point(terms, at_y(y))
         R = plane_rotation(ang[k])
         w = -angd[k][..., None] * _Y
         al = -angdd[k][..., None] * _Y
@@ -214,7 +225,8 @@ def frame_motion(
     R0 = rot_z(q0)
     w0 = q0d * _Z
     al0 = q0dd * _Z
-    out["mount"] = FrameMotion(R0, zeros3, zeros3, _matvec(R0, w0), zeros3, _matvec(R0, al0))
+    p0 = np.broadcast_to(np.array([0.0, 0.0, g.mount_height_m]), (*shape, 3)).copy()
+    out["mount"] = FrameMotion(R0, p0, zeros3, _matvec(R0, w0), zeros3, _matvec(R0, al0))
     for name, (R, p, v, w, a, al) in local.items():
         # Rates in B, then the moving-frame (Coriolis) terms of the mount rotation.
         vB = v + _cross(w0, p)
@@ -242,7 +254,7 @@ class MassModel:
         frames: Frame each body moves with.
         mass_kg: ``(n_bodies,)``.
         com_m: ``(n_bodies, 3)`` CoM in its frame.
-        inertia_kg_m2: ``(n_bodies, 3)`` principal inertia about the CoM along the frame axes.
+        inertia_kg_m2: ``(n_bodies, 3, 3)`` inertia tensor about the CoM along the frame axes.
     """
 
     names: tuple[str, ...]
@@ -267,25 +279,29 @@ def mass_model(robot: Robot, counter_masses: str | dict[str, float] | None = Non
     names: list[str] = []
     frames: list[str] = []
     masses: list[float] = []
-    coms: list[list[float]] = []
-    inertias: list[list[float]] = []
+    coms: list[Array] = []
+    inertias: list[Array] = []
     for name, body in robot.bodies.items():
         names.append(name)
         frames.append(body.frame)
         masses.append(body.mass_kg)
-        coms.append(list(body.com_m))
-        inertias.append(list(body.inertia_kg_m2))
-    per_kg = np.asarray(robot.counter_masses.ring_inertia_kg_m2_per_kg, dtype=float)
+        coms.append(body.com_in_frame_m)
+        inertias.append(body.inertia_in_frame_kg_m2)
+    cm = robot.counter_masses
     for link, m in robot.counter_mass_set(counter_masses).items():
         if m <= 0.0:
             continue
         names.append(f"cm_{link}")
         frames.append(link)
         masses.append(m)
-        coms.append(list(robot.counter_masses.position_m[link]))
-        inertias.append(list(per_kg * m))
+        coms.append(np.asarray(cm.position_m[link], dtype=float))
+        inertias.append(cm.ring_inertia_kg_m2(m))
     return MassModel(
-        tuple(names), tuple(frames), np.array(masses), np.array(coms), np.array(inertias)
+        tuple(names),
+        tuple(frames),
+        np.array(masses, dtype=float),
+        np.array(coms, dtype=float).reshape(-1, 3),
+        np.array(inertias, dtype=float).reshape(-1, 3, 3),
     )
 
 

@@ -5,17 +5,21 @@ Poses and joints (see ``docs/kinematics.md``):
 * Forbal-2: pose ``(..., 2) = (x, z)`` of the tool point ``p_e`` in frame O, metres; joints
   ``(..., 2) = (q11, q21)`` rad in the paper's convention (``a11 = -q11``, ``a21 = q21``).
 * Forbal-5: pose ``(..., 5) = (x, y, z, pitch, yaw)`` of the implement point (joint 4) in O,
-  metres and radians; joints ``(q0, q11, q21, q3, q4)``. ``pitch = q3 - q11`` is the EE-motor
-  angle in the five-bar plane (from x_B towards z_B) and ``yaw = q0 - q4`` (the paper's
-  ``q4 = q0 - yaw``); both are wrapped into (-pi, pi].
+  metres and radians; joints ``(q0, q11, q21, q3, q4)``. ``pitch = -q11 - q3`` is the EE-motor
+  angle in the five-bar plane (from x_B towards z_B) and ``yaw = q0 + q4``: the authors' built arm
+  (forbal5.cpp: ``q3 = -q11 - pitch``, ``q4 = yaw - q0``); both are wrapped into (-pi, pi].
 
 IK is the paper's closed form (section "Inverse Kinematic Model") with its typos corrected: with
 ``p_be = p_e - p_b``, ``theta_be = atan2(p_be_z, p_be_x)``, L = l + l_e,
 ``beta = acos((l^2 + L^2 - |p_be|^2) / (2 l L))``,
 ``gamma = acos((|p_be|^2 + l^2 - L^2) / (2 l |p_be|))`` (the paper squares |p_be| here: a typo),
 ``q21 = gamma + theta_be``, ``q11 = pi - beta - q21`` and ``q12 = q22 = pi - beta``. This is the one
-branch with ``q11 + q21 > 0``. Forbal-5 adds ``q0 = atan2(y, x)``, removes the pitched implement
-offset to get joint 3, and sets ``q3 = q22 - q21 + pitch = q11 + pitch``, ``q4 = q0 - yaw``.
+branch with ``q11 + q21 > 0``. Every joint axis is along y, so the planes the links sit in (y
+offsets) do not enter x and z: the planar solution is exact there. On Forbal-5 the implement
+point sits ``y4 = geometry.implement_y_m`` (authors' arm: +2.1 mm) to the side of the mount's
+radial plane, so ``q0 = atan2(y, x) - atan2(y4, sqrt(x^2 + y^2 - y4^2))`` (the authors' planar IK
+uses ``atan2(y, x)`` and misses the point by |y4| sideways); the pitched implement offset is then
+removed to get joint 3, and ``q3 = -q11 - pitch``, ``q4 = yaw - q0``.
 
 The forward model is the one of :mod:`forbal_core.frames` written out in closed form for speed;
 ``tests/core/test_kinematics.py`` checks that both agree to round-off.
@@ -92,6 +96,8 @@ class Reachability:
         axes: Names of the pose components (``robot.pose_axes``).
         reach_m: ``(...,)`` distance from p_b to p_e (Forbal-5: to joint 3), m, or None.
         reach_range_m: ``(min, max)`` of that distance the five-bar can make, m.
+        axis_offset_m: Forbal-5: how far the implement point sits beside the mount's radial
+            plane (``geometry.implement_y_m``), m; points nearer the mount axis are out of reach.
     """
 
     q: Array
@@ -104,6 +110,7 @@ class Reachability:
     axes: tuple[str, ...] = ()
     reach_m: Array | None = None
     reach_range_m: tuple[float, float] | None = None
+    axis_offset_m: float = 0.0
 
     def first_failure(self) -> int | None:
         """Flat index of the first entry that is not OK, or None if all are."""
@@ -137,7 +144,13 @@ class Reachability:
                 lo, hi = self.reach_range_m
                 what = "joint 3" if "pitch" in self.axes else "p_e"
                 if self._on_axis(p if self.poses is not None else None):
-                    return f"{head}: out of reach (on the mount axis x = y = 0)"
+                    if self.axis_offset_m == 0.0:
+                        return f"{head}: out of reach (on the mount axis x = y = 0)"
+                    return (
+                        f"{head}: out of reach: {float(np.hypot(p[0], p[1])):.6g} m from the "
+                        f"mount axis x = y = 0, less than the {abs(self.axis_offset_m):.6g} m the "
+                        "implement point sits beside the five-bar's radial plane"
+                    )
                 return (
                     f"{head}: out of reach: |{what} - p_b| = {d:.6g} m "
                     f"outside [{lo:.6g}, {hi:.6g}] m"
@@ -159,9 +172,10 @@ class Reachability:
         value = float(q[j]) if j < n else float(q[i11] + q[i11 + 1])
         return f"{head}: joint limit {self.names[j]} = {value:.6g} rad outside [{lo:g}, {hi:g}]"
 
-    @staticmethod
-    def _on_axis(p: Array | None) -> bool:
-        return p is not None and p.shape[-1] == 5 and bool(np.hypot(p[0], p[1]) < AXIS_TOL_M)
+    def _on_axis(self, p: Array | None) -> bool:
+        if p is None or p.shape[-1] != 5:
+            return False
+        return bool(np.hypot(p[0], p[1]) < max(AXIS_TOL_M, abs(self.axis_offset_m)))
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -249,13 +263,16 @@ def fk(robot: Robot, q: ArrayLike) -> Array:
     if not robot.is_spatial:
         return np.stack([X, Z], axis=-1)
     mx, _, mz = g.implement_offset_m
+    Y = g.implement_y_m
     am = q[..., 3] - q[..., 1]
     ca, sa = np.cos(am), np.sin(am)
     X = X + mx * ca - mz * sa
     Z = Z + mx * sa + mz * ca
     q0 = q[..., 0]
+    c0, s0 = np.cos(q0), np.sin(q0)
     return np.stack(
-        [X * np.cos(q0), X * np.sin(q0), Z, wrap_angle(am), wrap_angle(q0 - q[..., 4])], axis=-1
+        [X * c0 - Y * s0, X * s0 + Y * c0, Z, wrap_angle(am), wrap_angle(q0 - q[..., 4])],
+        axis=-1,
     )
 
 
@@ -276,6 +293,7 @@ def jacobian(robot: Robot, q: ArrayLike) -> Array:
         return J
     pbx = g.base_point_m[0]
     mx, _, mz = g.implement_offset_m
+    Y = g.implement_y_m
     am = q[..., 3] - q[..., 1]
     ca, sa = np.cos(am), np.sin(am)
     ox, oz = mx * ca - mz * sa, mx * sa + mz * ca  # pitched implement offset
@@ -283,7 +301,7 @@ def jacobian(robot: Robot, q: ArrayLike) -> Array:
     dX3, dZ3 = -oz, ox
     c0, s0 = np.cos(q[..., 0]), np.sin(q[..., 0])
     J = np.zeros((*q.shape[:-1], 5, 5))
-    J[..., 0, 0], J[..., 1, 0] = -X * s0, X * c0
+    J[..., 0, 0], J[..., 1, 0] = -X * s0 - Y * c0, X * c0 - Y * s0
     for k, (dX, dZ) in ((1, (dX11 - dX3, dZ11 - dZ3)), (2, (dX21, dZ21)), (3, (dX3, dZ3))):
         J[..., 0, k], J[..., 1, k], J[..., 2, k] = dX * c0, dX * s0, dZ
     J[..., 3, 1], J[..., 3, 3] = -1.0, 1.0
@@ -319,7 +337,9 @@ def joint_positions(robot: Robot, q: ArrayLike) -> dict[str, Array]:
         out["p_e"] = f["motor"].p
         out["joint4"] = f["implement"].p
     else:
-        out["p_e"] = f["ee"].p + robot.geometry.tool_extension_m * f["ee"].R[..., :, 0]
+        g = robot.geometry
+        tool = np.array([g.tool_extension_m, g.tool_y_offset_m, 0.0])
+        out["p_e"] = f["ee"].p + np.einsum("...ij,j->...i", f["ee"].R, tool)
     return out
 
 
@@ -387,6 +407,7 @@ def reachability(
         axes=robot.pose_axes,
         reach_m=r.reshape(shape),
         reach_range_m=(abs(L - l), l + L),
+        axis_offset_m=g.implement_y_m if robot.is_spatial else 0.0,
     )
 
 
@@ -402,20 +423,26 @@ def _ik5_chunk(
     l, L = g.link_length_m, g.link_length_m + g.tool_extension_m
     pbx, pbz = g.base_point_m
     mx, _, mz = g.implement_offset_m
+    y4 = g.implement_y_m
     x, y, z, pitch, yaw = c.T
-    rho = np.hypot(x, y)  # x_B: the implement point lies in the five-bar plane
-    q0 = np.arctan2(y, x)
+    # The implement point is at (X, y4) in the mount frame: X^2 + y4^2 = x^2 + y^2.
+    rho = np.hypot(x, y)
+    beside = rho * rho - y4 * y4
+    X = np.sqrt(np.maximum(beside, 0.0))
+    q0 = wrap_angle(np.arctan2(y, x) - np.arctan2(y4, X))
     cp, sp = np.cos(pitch), np.sin(pitch)
     # Joint 3 = implement point minus the pitched offset P(pitch) p_me (paper eq. for _B p_Om).
-    dx = rho - (mx * cp - mz * sp) - pbx
+    dx = X - (mx * cp - mz * sp) - pbx
     dz = z - (mx * sp + mz * cp) - pbz
     q11, q21 = q[:, 1], q[:, 2]
     rr, inreach = _planar_ik(dx, dz, l, L, q11, q21)
     r[:] = rr
     q[:, 0] = q0
-    q[:, 3] = wrap_angle(q11 + pitch)  # = q22 - q21 + pitch
+    q[:, 3] = wrap_angle(q11 + pitch)
     q[:, 4] = wrap_angle(q0 - yaw)
-    on_axis = rho < AXIS_TOL_M
+    # Closer to the mount axis than the side offset: no mount angle puts the point there.
+    inreach &= beside >= -REACH_TOL_M
+    on_axis = rho < max(AXIS_TOL_M, abs(y4))
     singular = (np.abs(cp) < singular_pitch_cos) | on_axis
     return inreach, singular, on_axis
 

@@ -24,8 +24,8 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from forbal_core.errors import RobotConfigError
 
@@ -66,21 +66,126 @@ class _Model(BaseModel):
 
 
 class Geometry(_Model):
-    """Lengths in metres.
+    """Lengths in metres. The five-bar's joints share one axis direction (y) but not one plane:
+    links 11/12 and 21/22 move in planes ``y = joint_y_m[0]`` and ``joint_y_m[1]``, the
+    closed-loop point p_c and the tool sit in further planes. Motion is planar in every plane, so
+    the planar closed form stays exact for x and z; the y offsets move bodies (moment Mx) and, on
+    Forbal-5, the implement point sideways off the mount's radial plane.
 
     Attributes:
         link_length_m: l, the length of all four links between joints (paper: 0.200 m).
         tool_extension_m: l_e, distance from the closed-loop point p_c to the end effector p_e
-            along link 22 (Forbal-2: the tool point; Forbal-5: joint 3). Not given in the paper.
-        base_point_m: p_b = (x, z) of the common axis of joints 11 and 21 in frame O.
+            along link 22 (Forbal-2: the tool point; Forbal-5: joint 3).
+        base_point_m: p_b = (x, z) of the axis of joints 11 and 21 in frame O (Forbal-5: with
+            the mount at q0 = 0, including ``mount_height_m``).
+        joint_y_m: y of joints 11 and 21 (the planes of links 11/12 and of links 21/22) in the
+            mount frame (Forbal-2: frame O).
+        ee_y_offset_m: y of p_c (origin of the ``ee`` frame) from the plane of link 22.
+        tool_y_offset_m: y of p_e (Forbal-2 tool point; Forbal-5 joint 3) from the ``ee`` frame.
         implement_offset_m: Forbal-5 only: vector from joint 3 to joint 4 (the implement point
             the pose refers to) in the EE-motor frame, ``_M p_me`` of the paper.
+        mount_height_m: Forbal-5 only: height of joint 0's frame (the ``mount`` frame origin)
+            above O; bodies on the mount are given from there.
     """
 
     link_length_m: float = Field(gt=0.0, le=2.0)
     tool_extension_m: float = Field(ge=0.0, le=1.0)
     base_point_m: Range
+    joint_y_m: Range = Field(default_factory=lambda: [0.0, 0.0])
+    ee_y_offset_m: float = Field(default=0.0, ge=-1.0, le=1.0)
+    tool_y_offset_m: float = Field(default=0.0, ge=-1.0, le=1.0)
     implement_offset_m: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    mount_height_m: float = Field(default=0.0, ge=0.0, le=2.0)
+
+    @property
+    def closed_loop_y_m(self) -> float:
+        """y of p_c (the ``ee`` frame origin) in the mount frame, m."""
+        return self.joint_y_m[1] + self.ee_y_offset_m
+
+    @property
+    def tool_y_m(self) -> float:
+        """y of p_e (Forbal-2 tool point, Forbal-5 joint 3) in the mount frame, m."""
+        return self.closed_loop_y_m + self.tool_y_offset_m
+
+    @property
+    def implement_y_m(self) -> float:
+        """Forbal-5: y of joint 4 (the implement point) in the mount frame, m (pitch-free)."""
+        return self.tool_y_m + self.implement_offset_m[1]
+
+
+#: Round-off allowed in the physical checks of an inertia tensor, kg m^2.
+_INERTIA_TOL = 1e-12
+
+
+class Inertia(_Model):
+    """Inertia tensor about the CoM, kg m^2, with URDF's names: ``ixy`` is the tensor entry
+    ``I[0, 1] = -sum(m x y)``. A list ``[Ixx, Iyy, Izz]`` is accepted for a diagonal tensor."""
+
+    ixx: float = 0.0
+    iyy: float = 0.0
+    izz: float = 0.0
+    ixy: float = 0.0
+    ixz: float = 0.0
+    iyz: float = 0.0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_list(cls, data: Any) -> Any:
+        if isinstance(data, (list, tuple)):
+            if len(data) != 3:
+                raise ValueError(
+                    f"inertia as a list must be the 3 diagonal moments [Ixx, Iyy, Izz], got "
+                    f"{len(data)} values (use a table ixx, iyy, izz, ixy, ixz, iyz for a tensor)"
+                )
+            return {"ixx": data[0], "iyy": data[1], "izz": data[2]}
+        return data
+
+    @model_validator(mode="after")
+    def _physical(self) -> Inertia:
+        eig = np.linalg.eigvalsh(self.tensor)
+        if eig[0] < -_INERTIA_TOL:
+            raise ValueError(
+                f"inertia tensor is not positive semi-definite (eigenvalues {eig.tolist()} kg m^2)"
+            )
+        if eig[0] + eig[1] < eig[2] - _INERTIA_TOL:
+            raise ValueError(
+                f"principal inertias {eig.tolist()} kg m^2 break the triangle inequality "
+                "I1 + I2 >= I3 of a real body"
+            )
+        return self
+
+    @property
+    def tensor(self) -> NDArray[np.float64]:
+        """The symmetric ``(3, 3)`` tensor, kg m^2."""
+        return np.array(
+            [
+                [self.ixx, self.ixy, self.ixz],
+                [self.ixy, self.iyy, self.iyz],
+                [self.ixz, self.iyz, self.izz],
+            ]
+        )
+
+    @property
+    def diagonal(self) -> list[float]:
+        """``[Ixx, Iyy, Izz]``, kg m^2."""
+        return [self.ixx, self.iyy, self.izz]
+
+    def scaled(self, factor: float) -> Inertia:
+        """This tensor times ``factor`` (a body of the same shape and another mass)."""
+        return Inertia(**{k: v * factor for k, v in self.model_dump().items()})
+
+
+def rpy_matrix(rpy_rad: ArrayLike) -> NDArray[np.float64]:
+    """URDF roll-pitch-yaw ``(3,)`` rad as a rotation matrix ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+    r, p, y = (float(v) for v in np.asarray(rpy_rad, dtype=float))
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 class Body(_Model):
@@ -89,22 +194,30 @@ class Body(_Model):
     Attributes:
         frame: The frame it moves with (see :data:`FRAMES`).
         mass_kg: Mass.
-        com_m: Centre of mass in its frame, metres.
-        inertia_kg_m2: Principal moments about the CoM along the frame axes (Ixx, Iyy, Izz).
-            Table I gives none; the files document how each was estimated.
+        com_m: Centre of mass, metres, in the data frame (below).
+        inertia_kg_m2: Inertia tensor about the CoM in the data frame (:class:`Inertia`; a list
+            of three is a diagonal tensor).
+        rpy_rad: Orientation of the data frame in ``frame`` as URDF roll-pitch-yaw, rad: lets a
+            file carry CAD values written in a frame that differs from ours (e.g. the authors'
+            ``ee_motor`` frame) unchanged. Default: the data frame is ``frame``.
     """
 
     frame: str
     mass_kg: float = Field(ge=0.0, le=50.0)
     com_m: Vec3
-    inertia_kg_m2: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    inertia_kg_m2: Inertia = Field(default_factory=Inertia)
+    rpy_rad: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
 
-    @field_validator("inertia_kg_m2")
-    @classmethod
-    def _inertia_non_negative(cls, v: list[float]) -> list[float]:
-        if min(v) < 0.0:
-            raise ValueError(f"principal inertias must be >= 0, got {v}")
-        return v
+    @property
+    def com_in_frame_m(self) -> NDArray[np.float64]:
+        """CoM ``(3,)`` in ``frame``, m."""
+        return rpy_matrix(self.rpy_rad) @ np.asarray(self.com_m, dtype=float)
+
+    @property
+    def inertia_in_frame_kg_m2(self) -> NDArray[np.float64]:
+        """Inertia tensor ``(3, 3)`` about the CoM along the axes of ``frame``, kg m^2."""
+        R = rpy_matrix(self.rpy_rad)
+        return R @ self.inertia_kg_m2.tensor @ R.T
 
 
 class CounterMasses(_Model):
@@ -112,7 +225,12 @@ class CounterMasses(_Model):
 
     Attributes:
         position_m: Where each counter mass sits in its link frame, metres.
-        ring_inertia_kg_m2_per_kg: Principal inertia per kg of counter mass (a stack of rings).
+        ring_inertia_kg_m2_per_kg: Principal inertia per kg of counter mass along the link-frame
+            axes, used when no ring geometry is given.
+        ring_radii_m: ``[inner, outer]`` radius of a solid steel ring stack with its axis along
+            y; with ``ring_density_kg_m3`` its thickness follows from the mass and its inertia is
+            that of a hollow cylinder (the authors' ``ringmass`` macro).
+        ring_density_kg_m3: Density of the rings (steel: 8050).
         sets: Named sets in kg per link, e.g. ``theoretical`` and ``actual`` from Table III.
         default: The set used when nothing else is chosen.
         rings_kg: The masses of the available steel rings (paper: 13.2 g and 11.4 g).
@@ -120,12 +238,29 @@ class CounterMasses(_Model):
 
     position_m: dict[str, Vec3]
     ring_inertia_kg_m2_per_kg: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    ring_radii_m: Range | None = None
+    ring_density_kg_m3: float = Field(default=8050.0, gt=0.0)
     sets: dict[str, dict[str, float]]
     default: str = "theoretical"
     rings_kg: list[float] = Field(default_factory=lambda: [0.0132, 0.0114])
 
+    def ring_inertia_kg_m2(self, mass_kg: float) -> NDArray[np.float64]:
+        """Inertia tensor ``(3, 3)`` of a counter mass of ``mass_kg`` about its centre, kg m^2."""
+        if self.ring_radii_m is None:
+            return np.diag(np.asarray(self.ring_inertia_kg_m2_per_kg, dtype=float) * mass_kg)
+        ri, ro = self.ring_radii_m
+        area = np.pi * (ro * ro - ri * ri)
+        t = mass_kg / (self.ring_density_kg_m3 * area)
+        perp = mass_kg * (3.0 * (ro * ro + ri * ri) + t * t) / 12.0
+        axial = mass_kg * (ro * ro + ri * ri) / 2.0
+        return np.diag([perp, axial, perp])
+
     @model_validator(mode="after")
     def _check(self) -> CounterMasses:
+        if self.ring_radii_m is not None and not 0.0 <= self.ring_radii_m[0] < self.ring_radii_m[1]:
+            raise ValueError(
+                f"counter_masses.ring_radii_m = {self.ring_radii_m}: need 0 <= inner < outer"
+            )
         for link in self.position_m:
             if link not in COUNTER_MASS_LINKS:
                 raise ValueError(
@@ -180,6 +315,22 @@ class Servo(_Model):
     position_p_gain: int = Field(ge=0, le=65535)
     position_i_gain: int = Field(default=0, ge=0, le=65535)
     position_d_gain: int = Field(ge=0, le=65535)
+    #: Velocity-loop gains (unused in position mode); None leaves the servo's own value.
+    velocity_p_gain: int | None = Field(default=None, ge=0, le=65535)
+    velocity_i_gain: int | None = Field(default=None, ge=0, le=65535)
+
+
+class Bus(_Model):
+    """The Dynamixel bus the servos were set up on.
+
+    Attributes:
+        baud: Bits per second the servos' Baud Rate registers hold (drivers and the emulator
+            default to it).
+        port: The serial device the lab used (a hint; the console's ``--port`` decides).
+    """
+
+    baud: int = Field(default=1_000_000, gt=0, le=10_500_000)
+    port: str | None = None
 
 
 class Friction(_Model):
@@ -203,6 +354,7 @@ class Robot(_Model):
         counter_masses: Counter-mass positions and named sets (Table III).
         motors: Motor data by model name.
         servos: One servo per actuated joint.
+        bus: Baud rate (and port hint) of the servo bus.
         friction: Per actuated joint friction.
     """
 
@@ -217,6 +369,7 @@ class Robot(_Model):
     counter_masses: CounterMasses
     motors: dict[str, MotorModel]
     servos: list[Servo]
+    bus: Bus = Field(default_factory=Bus)
     friction: dict[str, Friction] = Field(default_factory=dict)
 
     @model_validator(mode="after")
@@ -255,14 +408,20 @@ class Robot(_Model):
         for j in self.friction:
             if j not in joints:
                 raise ValueError(f"friction.{j}: unknown joint, allowed {list(joints)}")
+        g = self.geometry
         if self.variant == "forbal5":
-            if not any(self.geometry.implement_offset_m):
+            if not any(g.implement_offset_m):
                 raise ValueError("geometry.implement_offset_m: must be non-zero for forbal5")
-            if self.geometry.implement_offset_m[1] != 0.0:
-                # The closed-form IK needs joint 4 in the five-bar plane (paper, Forbal-5 IK).
+            if g.base_point_m[1] < g.mount_height_m:
                 raise ValueError(
-                    "geometry.implement_offset_m: y must be 0 (joint 4 lies in the five-bar plane)"
+                    f"geometry.base_point_m z = {g.base_point_m[1]} m: below the mount frame "
+                    f"(mount_height_m = {g.mount_height_m} m)"
                 )
+        else:
+            if any(g.implement_offset_m):
+                raise ValueError("geometry.implement_offset_m: forbal2 has no implement")
+            if g.mount_height_m != 0.0:
+                raise ValueError("geometry.mount_height_m: forbal2 has no mount (must be 0)")
         return self
 
     # ----------------------------------------------------------------------------- derived data

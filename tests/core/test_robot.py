@@ -115,8 +115,58 @@ def test_bad_files_on_disk(tmp_path: Path) -> None:
         load_robot(bad)
 
 
-def test_forbal5_implement_offset_must_be_planar() -> None:
-    data = _data("forbal5")
+@pytest.mark.parametrize(
+    ("inertia", "rule"),
+    [
+        ({"ixx": 1e-4, "iyy": 1e-4, "izz": 1e-4, "ixy": 2e-4}, "positive semi-definite"),
+        ({"ixx": 1e-4, "iyy": 1e-4, "izz": 5e-4}, "triangle inequality"),
+        ([1e-4, 1e-4], "3 diagonal moments"),
+    ],
+)
+def test_unphysical_inertia_refused(inertia: Any, rule: str) -> None:
+    data = _data("forbal2")
+    data["bodies"]["link11"]["inertia_kg_m2"] = inertia
+    with pytest.raises(RobotConfigError, match=rule) as info:
+        robot_from_dict(data)
+    assert "bodies.link11.inertia_kg_m2" in str(info.value)
+
+
+def test_body_rpy_turns_com_and_tensor_into_its_frame() -> None:
+    data = _data("forbal2")
+    data["bodies"]["ee"]["com_m"] = [0.01, 0.02, 0.03]
+    data["bodies"]["ee"]["inertia_kg_m2"] = {"ixx": 1e-5, "iyy": 2e-5, "izz": 2.5e-5, "ixy": 1e-6}
+    data["bodies"]["ee"]["rpy_rad"] = [0.0, 0.0, np.pi / 2]  # data x = our y, data y = -our x
+    body = robot_from_dict(data).bodies["ee"]
+    np.testing.assert_allclose(body.com_in_frame_m, [-0.02, 0.01, 0.03], atol=1e-15)
+    np.testing.assert_allclose(
+        body.inertia_in_frame_kg_m2,
+        [[2e-5, -1e-6, 0], [-1e-6, 1e-5, 0], [0, 0, 2.5e-5]],
+        atol=1e-15,
+    )
+
+
+def test_ring_geometry_gives_a_hollow_cylinder_inertia() -> None:
+    """Ring stack (r 3.2 / 20 mm, steel): axial m (ri^2 + ro^2) / 2, thickness from the mass."""
+    data = _data("forbal2")
+    data["counter_masses"]["ring_radii_m"] = [0.0032, 0.02]
+    cm = robot_from_dict(data).counter_masses
+    m = 0.3256004
+    t = m / (8050.0 * np.pi * (0.02**2 - 0.0032**2))
+    inertia = cm.ring_inertia_kg_m2(m)
+    assert inertia[1, 1] == pytest.approx(m * (0.02**2 + 0.0032**2) / 2)
+    assert (
+        inertia[0, 0]
+        == inertia[2, 2]
+        == pytest.approx(m * (3 * (0.02**2 + 0.0032**2) + t * t) / 12)
+    )
+
+
+def test_forbal2_has_no_implement_or_mount() -> None:
+    data = _data("forbal2")
     data["geometry"]["implement_offset_m"] = [0.03, 0.01, 0.0]
-    with pytest.raises(RobotConfigError, match="five-bar plane"):
+    with pytest.raises(RobotConfigError, match="no implement"):
+        robot_from_dict(data)
+    data = _data("forbal2")
+    data["geometry"]["mount_height_m"] = 0.05
+    with pytest.raises(RobotConfigError, match="no mount"):
         robot_from_dict(data)
