@@ -1,15 +1,18 @@
 """Trajectories: time-stamped waypoints -> cubic Hermite spline -> trapezoidal speed law -> samples.
 
-The paper's controller (section "Test setup") interpolates a cubic Hermite spline through
-time-stamped waypoints in task or joint space, samples it every 0.01 s and re-times it with a
-trapezoidal speed law of acceleration/deceleration time ``t_a`` (0.5 s), so a T-second program
-lasts ``T + t_a`` and the waypoint times shift. Here:
+The paper's controller (section "Test setup"; the authors' ``forbal2.cpp`` / ``forbal5.cpp``)
+interpolates a cubic Hermite spline through time-stamped waypoints in task or joint space,
+samples it every 0.01 s and re-times it with a trapezoidal speed law of acceleration/deceleration
+time ``t_a`` (Forbal-2 0.5 s, Forbal-5 0.25 s), so the waypoint times shift. Here:
 
 * Spline parameter ``s`` in ``[0, T]`` is the program time (waypoint times minus the first one,
-  divided by ``speed_scale``). Tangents: Catmull-Rom finite differences (default) or PCHIP.
-* Playback time ``tau``: ``ds/dtau`` is a trapezoid rising 0 -> 1 over ``t_a``, staying 1 and
-  falling 1 -> 0 over ``t_a``; its area is T, so the motion lasts ``T + t_a``. If ``T < t_a`` the
-  ramps keep their length and the peak drops to ``T / t_a`` (a triangle lasting ``2 t_a``).
+  divided by ``speed_scale``). Interior tangents: Catmull-Rom finite differences (default) or
+  PCHIP; end tangents zero (the authors' spline) or estimated from the neighbours (default).
+* Playback time ``tau``: ``ds/dtau`` is a trapezoid rising 0 -> v over ``t_a``, holding v and
+  falling v -> 0 over ``t_a``; its area is T. Time law ``"keep-duration"`` (the authors' and
+  the paper programs'): ``v = T / (T - t_a)``, the motion lasts T (refused if
+  ``t_a >= T / 2``); ``"extend"`` (the default when none is given): ``v = 1``, the motion lasts
+  ``T + t_a`` (if ``T < t_a`` the peak drops to ``T / t_a``, a triangle lasting ``2 t_a``).
 * ``x(tau) = spline(s(tau))``, ``x' = spline' s_dot``, ``x'' = spline'' s_dot^2 + spline' s_ddot``.
 * Task space: ``q = ik(pose)`` at every sample, ``qd = J^-1 pose_dot``,
   ``qdd = J^-1 (pose_ddot - Jdot qd)`` with ``Jdot`` a central difference of the Jacobian along
@@ -38,20 +41,30 @@ from forbal_core.robot import Robot
 from forbal_core.trajectory_problems import Issue, Problem, sample_problems, waypoint_problems
 from forbal_core.trajectory_rates import joint_rates
 from forbal_core.trajectory_spline import (
+    END_TANGENTS,
     TANGENT_METHODS,
+    TIME_LAWS,
+    EndTangents,
     HermiteSpline,
     SpeedLaw,
     TangentMethod,
+    TimeLaw,
     catmull_rom_tangents,
     pchip_tangents,
 )
 
 __all__ = [
+    "DEFAULT_END_TANGENTS",
+    "DEFAULT_TIME_LAW",
+    "END_TANGENTS",
     "SPACES",
     "TANGENT_METHODS",
+    "TIME_LAWS",
+    "EndTangents",
     "HermiteSpline",
     "SpeedLaw",
     "TangentMethod",
+    "TimeLaw",
     "Trajectory",
     "TrajectoryCheck",
     "Waypoints",
@@ -75,6 +88,11 @@ ACCEL_RANGE_S = (0.0, 60.0)
 SPEED_SCALE_RANGE = (0.01, 100.0)
 #: A joint step longer than this times ``velocity_limit * dt`` between samples is a jump.
 JUMP_FACTOR = 1.5
+#: Time law when none is given: ``"extend"``, so programs and files that name none plan as they
+#: always did. The authors' law (and the paper programs') is ``"keep-duration"``.
+DEFAULT_TIME_LAW: TimeLaw = "extend"
+#: End tangents when none are given: ``"estimated"`` (as before); the authors' are ``"zero"``.
+DEFAULT_END_TANGENTS: EndTangents = "estimated"
 
 
 @dataclass(frozen=True, eq=False, init=False)
@@ -103,8 +121,10 @@ class Trajectory:
     """A planned, sampled trajectory (uniform step ``dt_s``).
 
     Attributes:
-        t_s: ``(M,)`` sample times ``k * dt_s``, s. The last sample is the first at or after
-            ``duration_s``; samples after ``duration_s`` are at rest on the final waypoint.
+        t_s: ``(M,)`` sample times ``k * dt_s``, s. ``"keep-duration"``: every sample up to
+            ``duration_s + dt_s`` (the authors' count: 402 for T = 4 s); ``"extend"``: up to the
+            first at or after ``duration_s``. Samples after ``duration_s`` are at rest on the
+            final waypoint.
         pose: ``(M, n_pose)`` poses, m and rad.
         q: ``(M, n_joints)`` joint angles, rad (NaN where no IK solution exists).
         qd: ``(M, n_joints)`` joint velocities, rad/s.
@@ -114,9 +134,12 @@ class Trajectory:
         space: Interpolation space, ``"task"`` or ``"joint"``.
         accel_time_s: Acceleration = deceleration time t_a of the speed law, s.
         dt_s: Sampling step, s.
-        duration_s: End of the motion, ``T / speed_scale + t_a`` (``2 t_a`` if shorter), s.
+        duration_s: End of the motion, s: ``T / speed_scale`` (``"keep-duration"``) or
+            ``T / speed_scale + t_a`` (``"extend"``; ``2 t_a`` if shorter).
         speed_scale: Playback factor (2 = twice as fast).
         tangents: Spline tangent method.
+        time_law: ``"keep-duration"`` or ``"extend"``.
+        end_tangents: ``"zero"`` or ``"estimated"``.
     """
 
     t_s: Array
@@ -131,6 +154,8 @@ class Trajectory:
     duration_s: float
     speed_scale: float = 1.0
     tangents: TangentMethod = "catmull-rom"
+    time_law: TimeLaw = DEFAULT_TIME_LAW
+    end_tangents: EndTangents = DEFAULT_END_TANGENTS
 
     @property
     def n_samples(self) -> int:
@@ -180,9 +205,17 @@ def _validate_inputs(
     dt_s: float,
     speed_scale: float,
     tangents: str,
+    time_law: str = DEFAULT_TIME_LAW,
+    end_tangents: str = DEFAULT_END_TANGENTS,
 ) -> None:
     """Structural checks (shapes, finiteness, monotonic times, option ranges); raise at once."""
-    for name, val, allowed in (("waypoint space", wp.space, SPACES), ("space", space, SPACES)):
+    choices: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+        ("waypoint space", wp.space, SPACES),
+        ("space", space, SPACES),
+        ("time_law", time_law, TIME_LAWS),
+        ("end_tangents", end_tangents, END_TANGENTS),
+    )
+    for name, val, allowed in choices:
         if val not in allowed:
             _fail(
                 f"{name} {val!r}: must be one of {list(allowed)}",
@@ -251,6 +284,8 @@ def check(
     dt_s: float = 0.01,
     speed_scale: float = 1.0,
     tangents: TangentMethod = "catmull-rom",
+    time_law: TimeLaw = DEFAULT_TIME_LAW,
+    end_tangents: EndTangents = DEFAULT_END_TANGENTS,
 ) -> TrajectoryCheck:
     """Plan and validate without raising for infeasibility: every problem is returned.
 
@@ -267,18 +302,31 @@ def check(
         accel_time_s: Acceleration/deceleration time t_a of the speed law, s.
         dt_s: Sampling step, s.
         speed_scale: Playback speed factor: program time is divided by it (t_a is not).
-        tangents: ``"catmull-rom"`` or ``"pchip"``.
+        tangents: ``"catmull-rom"`` or ``"pchip"`` (interior tangents).
+        time_law: ``"keep-duration"`` (the motion lasts T) or ``"extend"`` (T + t_a).
+        end_tangents: ``"zero"`` (start and end at rest) or ``"estimated"``.
 
     Raises:
         TrajectoryError: Malformed input (shapes, non-finite values, times not strictly
-            increasing, options out of range, too many samples).
+            increasing, options out of range, ``t_a >= T / 2`` under ``"keep-duration"``, too
+            many samples).
     """
     interp: Space = waypoints.space if space is None else space
-    _validate_inputs(robot, waypoints, interp, accel_time_s, dt_s, speed_scale, tangents)
+    _validate_inputs(
+        robot,
+        waypoints,
+        interp,
+        accel_time_s,
+        dt_s,
+        speed_scale,
+        tangents,
+        time_law,
+        end_tangents,
+    )
     t, y = waypoints.t_s, waypoints.values
     knots = t - t[0]
-    law = SpeedLaw(float(knots[-1]) / speed_scale, float(accel_time_s))
-    n = math.ceil(law.duration_s / dt_s - 1e-9) + 1
+    law = SpeedLaw(float(knots[-1]) / speed_scale, float(accel_time_s), time_law)
+    n = law.sample_count(dt_s)
     if n > MAX_SAMPLES:
         _fail(
             f"{n} samples ({law.duration_s:.1f} s at dt = {dt_s} s): at most {MAX_SAMPLES}",
@@ -309,7 +357,7 @@ def check(
     tau: Array = np.arange(n, dtype=np.float64) * dt_s
     sig, sigd, sigdd = law.evaluate(tau)
     s, sd, sdd = sig * speed_scale, sigd * speed_scale, sigdd * speed_scale
-    spline = HermiteSpline.through(knots, values, tangents=tangents)
+    spline = HermiteSpline.through(knots, values, tangents=tangents, end_tangents=end_tangents)
     x, x1, x2 = spline.evaluate(s)
     xd = x1 * sd[:, None]
     xdd = x2 * (sd * sd)[:, None] + x1 * sdd[:, None]
@@ -353,6 +401,8 @@ def check(
         duration_s=law.duration_s,
         speed_scale=float(speed_scale),
         tangents=tangents,
+        time_law=time_law,
+        end_tangents=end_tangents,
     )
     problems += sample_problems(
         robot,
@@ -379,6 +429,8 @@ def plan(
     dt_s: float = 0.01,
     speed_scale: float = 1.0,
     tangents: TangentMethod = "catmull-rom",
+    time_law: TimeLaw = DEFAULT_TIME_LAW,
+    end_tangents: EndTangents = DEFAULT_END_TANGENTS,
 ) -> Trajectory:
     """Plan a trajectory and validate it before anything moves (arguments as :func:`check`).
 
@@ -397,6 +449,8 @@ def plan(
         dt_s=dt_s,
         speed_scale=speed_scale,
         tangents=tangents,
+        time_law=time_law,
+        end_tangents=end_tangents,
     )
     if result.problems:
         raise result.problems[0].error()

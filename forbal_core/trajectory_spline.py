@@ -1,22 +1,37 @@
 """Cubic Hermite splines and the trapezoidal speed law: the pure-math half of trajectories.
 
-``HermiteSpline`` interpolates time-stamped waypoints (Catmull-Rom or PCHIP tangents);
-``SpeedLaw`` re-times the spline parameter ``s`` with a trapezoidal ``ds/dtau``. Both are
-vectorised over samples and know nothing about robots; :mod:`forbal_core.trajectory` combines
-them with the kinematics. Formulas in ``docs/trajectories.md``.
+``HermiteSpline`` interpolates time-stamped waypoints (Catmull-Rom or PCHIP interior tangents;
+end tangents zero, as the authors' controller, or estimated from the neighbours);
+``SpeedLaw`` re-times the spline parameter ``s`` with a trapezoidal ``ds/dtau`` under one of two
+time laws: ``"keep-duration"`` (the authors' ``trapezoidal_waypoints``: the motion lasts the
+program time T) or ``"extend"`` (the plateau runs at full speed and the motion lasts T + t_a).
+Both are vectorised over samples and know nothing about robots; :mod:`forbal_core.trajectory`
+combines them with the kinematics. Formulas in ``docs/trajectories.md``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from forbal_core.errors import TrajectoryError
+
 Array = NDArray[np.float64]
 TangentMethod = Literal["catmull-rom", "pchip"]
 TANGENT_METHODS: tuple[TangentMethod, ...] = ("catmull-rom", "pchip")
+#: End tangents: ``"zero"`` (the authors' spline: the path starts and ends at rest whatever the
+#: speed law) or ``"estimated"`` (the tangent method's own end rule: one-sided differences,
+#: periodic on a closed path, PCHIP's three-point rule).
+EndTangents = Literal["zero", "estimated"]
+END_TANGENTS: tuple[EndTangents, ...] = ("zero", "estimated")
+#: Time laws of the speed law: ``"keep-duration"`` (the motion lasts T, plateau T / (T - t_a))
+#: or ``"extend"`` (plateau 1, the motion lasts T + t_a).
+TimeLaw = Literal["keep-duration", "extend"]
+TIME_LAWS: tuple[TimeLaw, ...] = ("keep-duration", "extend")
 #: First and last waypoint closer than this (SI units) make a closed path (periodic tangents).
 CLOSED_TOL = 1e-9
 
@@ -109,12 +124,23 @@ class HermiteSpline:
 
     @classmethod
     def through(
-        cls, knots_s: ArrayLike, values: ArrayLike, *, tangents: TangentMethod = "catmull-rom"
+        cls,
+        knots_s: ArrayLike,
+        values: ArrayLike,
+        *,
+        tangents: TangentMethod = "catmull-rom",
+        end_tangents: EndTangents = "estimated",
     ) -> HermiteSpline:
-        """The spline through the points with Catmull-Rom or PCHIP tangents."""
+        """The spline through the points with Catmull-Rom or PCHIP tangents.
+
+        ``end_tangents="zero"`` sets the first and last tangent to 0 (the authors' spline), so
+        the curve leaves the first and reaches the last waypoint at rest.
+        """
         t = np.asarray(knots_s, dtype=float)
         y = np.asarray(values, dtype=float)
         m = catmull_rom_tangents(t, y) if tangents == "catmull-rom" else pchip_tangents(t, y)
+        if end_tangents == "zero":
+            m[0] = m[-1] = 0.0
         return cls(t, y, m)
 
     def coefficients(self) -> Array:
@@ -154,40 +180,93 @@ class HermiteSpline:
 class SpeedLaw:
     """Trapezoidal speed law ``s(tau)``: ds/dtau rises 0 -> v over t_a, holds v, falls to 0.
 
-    ``v = 1`` if ``T >= t_a`` (duration ``T + t_a``), else ``v = T / t_a`` (duration ``2 t_a``),
-    so the acceleration ``|d2s/dtau2| = v / t_a`` never exceeds ``1 / t_a``.
+    Time laws (the plateau v and the duration D = T / v + t_a):
+
+    * ``"keep-duration"`` (the authors' ``trapezoidal_waypoints``): ``v = T / (T - t_a)``, so
+      ``D = T``; needs ``t_a < T / 2`` (refused otherwise, as their controller does).
+    * ``"extend"``: ``v = 1`` if ``T >= t_a`` (``D = T + t_a``), else ``v = T / t_a``
+      (``D = 2 t_a``), so ``|d2s/dtau2| = v / t_a`` never exceeds ``1 / t_a``.
 
     Attributes:
         program_s: T, the spline's parameter range, s.
         accel_time_s: t_a, s (0 means no re-timing: ``s = tau``).
+        time_law: ``"keep-duration"`` or ``"extend"``.
+
+    Raises:
+        TrajectoryError: Unknown time law, or ``t_a >= T / 2`` under ``"keep-duration"``.
     """
 
     program_s: float
     accel_time_s: float
+    time_law: TimeLaw = "extend"
+
+    def __post_init__(self) -> None:
+        if self.time_law not in TIME_LAWS:
+            raise TrajectoryError(
+                f"time_law {self.time_law!r}: must be one of {list(TIME_LAWS)}",
+                value=self.time_law,
+                allowed=list(TIME_LAWS),
+                where="time_law",
+            )
+        ta, T = self.accel_time_s, self.program_s
+        if self.time_law == "keep-duration" and ta > 0.0 and not ta < T / 2.0:
+            raise TrajectoryError(
+                f"accel_time_s = {ta:g} s: the keep-duration time law needs t_a < T/2 = "
+                f"{T / 2.0:g} s (program time T = {T:g} s); use a shorter acceleration time, "
+                "a longer program or time_law 'extend'",
+                value=ta,
+                allowed=f"< {T / 2.0:g}",
+                where="accel_time_s",
+            )
 
     @property
     def peak(self) -> float:
-        """Plateau speed v of ds/dtau (1 unless the program is shorter than t_a)."""
+        """Plateau speed v of ds/dtau."""
         ta, T = self.accel_time_s, self.program_s
-        return 1.0 if ta <= 0.0 or ta <= T else T / ta
+        if ta <= 0.0:
+            return 1.0
+        if self.time_law == "keep-duration":
+            return T / (T - ta)
+        return 1.0 if ta <= T else T / ta
 
     @property
     def duration_s(self) -> float:
-        """Length of the motion, ``T / v + t_a``, s."""
+        """Length of the motion, ``T / v + t_a``, s (T under ``"keep-duration"``)."""
+        if self.time_law == "keep-duration" or self.accel_time_s <= 0.0:
+            return self.program_s
         return self.program_s / self.peak + self.accel_time_s
+
+    def sample_count(self, dt_s: float) -> int:
+        """Number of samples ``k * dt_s`` the plan has.
+
+        ``"keep-duration"``: every ``t <= D + dt``, i.e. ``floor(D / dt) + 2``, the last one a
+        step after the end, at rest. This is the authors' loop ``for (t = 0; t <= tMax + dt;
+        t += dt)`` with a float32 ``dt = 0.01f`` (0.0099999998 s): the accumulated ``t`` stays
+        just below ``tMax + dt``, so the sample at ``tMax + dt`` is taken (402 samples for
+        T = 4 s). ``"extend"``: up to the first sample at or after D, ``ceil(D / dt) + 1``.
+        """
+        D = self.duration_s
+        if self.time_law == "keep-duration":
+            return math.floor(D / dt_s + 1e-9) + 2
+        return math.ceil(D / dt_s - 1e-9) + 1
 
     def evaluate(self, tau: ArrayLike) -> tuple[Array, Array, Array]:
         """``s, ds/dtau, d2s/dtau2`` at playback times ``tau`` (clamped to ``[0, duration]``)."""
         ta, T, v, D = self.accel_time_s, self.program_s, self.peak, self.duration_s
-        x: Array = np.clip(np.asarray(tau, dtype=float), 0.0, D)
+        raw = np.asarray(tau, dtype=float)
+        x: Array = np.clip(raw, 0.0, D)
+        after = raw > D  # at rest after the end
         if ta <= 0.0:
-            return x.copy(), np.ones_like(x), np.zeros_like(x)
+            return x.copy(), np.where(after, 0.0, 1.0), np.zeros_like(x)
         r = D - x
         rise, fall = x < ta, x > D - ta
         s = np.where(rise, 0.5 * v * x**2 / ta, np.where(fall, T - 0.5 * v * r**2 / ta, 0.0))
         s = np.where(rise | fall, s, v * (x - 0.5 * ta))
         sd = np.where(rise, v * x / ta, np.where(fall, v * r / ta, v))
         sdd = np.where(rise, v / ta, np.where(fall, -v / ta, 0.0))
+        # After the end the motion is at rest (the authors' extra sample steps back by
+        # v dt^2 / (2 t_a) of spline parameter instead; see docs/trajectories.md).
+        sdd = np.where(after, 0.0, sdd)
         return s, sd, sdd
 
     def invert(self, s: ArrayLike) -> Array:
