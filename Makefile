@@ -46,8 +46,9 @@ $(TEST_STAMP): $(UV) pyproject.toml uv.lock
 
 venv: $(TEST_STAMP)
 
+# `make run ARGS="--robot forbal5"` passes options to `forbal up`.
 run: $(RUN_STAMP)
-	$(VENV)/bin/forbal up
+	$(VENV)/bin/forbal up $(ARGS)
 
 # System packages the test suite needs: Debian's Chromium for the browser tests (Playwright drives
 # /usr/bin/chromium; never `playwright install`, which downloads a browser).
