@@ -1,19 +1,29 @@
 # One image for both services of docker-compose.yml: the backend (`forbal serve`) and the
 # operator console (`forbal console`). No browser or build step is needed: viser ships its web
-# client in the wheel.
+# client in the wheel. Every package comes from uv.lock (exact versions and hashes), as with
+# `make run`; the uv version is the Makefile's UV_VERSION.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
+    UV_PROJECT_ENVIRONMENT=/opt/venv \
+    UV_PYTHON_DOWNLOADS=never \
+    UV_COMPILE_BYTECODE=1 \
+    UV_LINK_MODE=copy \
+    PATH=/opt/venv/bin:$PATH \
     FORBAL_DATA=/data
 
 WORKDIR /app
-COPY pyproject.toml README.md ./
+RUN pip install "uv==0.13.15"
+
+# Dependencies first (their layer is reused while only our code changes), then the package itself.
+COPY pyproject.toml uv.lock README.md ./
+RUN uv sync --frozen --no-install-project --no-cache
 COPY forbal_core ./forbal_core
 COPY backend ./backend
 COPY frontend ./frontend
-RUN pip install --upgrade pip && pip install . \
+RUN uv sync --frozen --no-editable --no-cache \
     && useradd --create-home --uid 1000 --groups dialout forbal \
     && mkdir -p /data && chown forbal /data
 

@@ -17,9 +17,14 @@ TEST_STAMP := $(VENV)/.synced-test
 
 .PHONY: run test lint typecheck pytest bench clean venv lock lock-check system-deps
 
+# uv is a single binary in a wheel: installed with the interpreter's own pip into a folder of its
+# own (seconds faster than a venv); a venv is the fallback where that pip refuses --target.
 $(UV):
-	$(PYTHON) -m venv $(TOOLS)
-	$(TOOLS)/bin/pip install --quiet --disable-pip-version-check "uv==$(UV_VERSION)"
+	@$(PYTHON) -m pip install --quiet --disable-pip-version-check --no-warn-script-location \
+		--target $(TOOLS) "uv==$(UV_VERSION)" 2>/dev/null \
+	|| { rm -rf $(TOOLS) && $(PYTHON) -m venv $(TOOLS) && \
+		$(TOOLS)/bin/pip install --quiet --disable-pip-version-check "uv==$(UV_VERSION)"; }
+	@test -x $(UV) || { echo "error: could not install uv $(UV_VERSION) from PyPI" >&2; exit 1; }
 
 # The lock must describe pyproject.toml as committed; `make lock` is the only thing that moves it.
 lock-check: $(UV)

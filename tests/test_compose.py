@@ -197,7 +197,14 @@ def test_hardware_variant_maps_the_u2d2_and_selects_dynamixel() -> None:
 def test_dockerfile_installs_the_package_and_serves_by_default() -> None:
     text = DOCKERFILE.read_text()
     assert re.search(r"^FROM python:3\.11", text, re.M)
-    assert "pip install ." in text
+    # Installed from the lock, with the uv the Makefile bootstraps, not re-resolved.
+    syncs = re.findall(r"uv sync ([^\n\\&]*)", text)
+    assert syncs and all("--frozen" in s for s in syncs), syncs
+    assert any("--no-editable" in s for s in syncs), syncs
+    assert "COPY pyproject.toml uv.lock" in text
+    (uv_image,) = re.findall(r'pip install "uv==([0-9.]+)"', text)
+    (uv_make,) = re.findall(r"^UV_VERSION\s*:=\s*(\S+)$", (ROOT / "Makefile").read_text(), re.M)
+    assert uv_image == uv_make
     for pkg in ("forbal_core", "backend", "frontend"):
         assert f"COPY {pkg} ./{pkg}" in text
     cmd = json.loads(re.search(r"^CMD (\[.*\])$", text, re.M).group(1))  # type: ignore[union-attr]
