@@ -22,6 +22,7 @@ COMMANDS = ("balance", "workspace", "plan", "experiment", "report", "advise", "e
 #: skipped in an installation without them.
 COMMAND_MODULES: dict[str, str] = {
     **{name: f"forbal_core.commands.{name}" for name in COMMANDS},
+    "emulate-ft": "forbal_core.commands.emulate_ft",
     "serve": "backend.cli_serve",
     "console": "frontend.cli_console",
     "up": "frontend.cli_console",

@@ -10,9 +10,12 @@ import time
 from types import FrameType
 
 from forbal_core.commands._common import add_robot_option
+from forbal_core.commands.emulate_ft import add_ft_options, check_ft_options, describe, ft_emulator
 from forbal_core.drivers.emulator import SWITCH_INTERVAL_S, BusEmulator
 from forbal_core.drivers.emulator_faults import CAUSES, FaultSpecError, parse_faults
+from forbal_core.drivers.ft.emulator import FtEmulator, arm_load
 from forbal_core.drivers.tables import BAUD_RATES
+from forbal_core.dynamics import dynamics_model
 from forbal_core.errors import DriverError, RobotConfigError
 from forbal_core.robot import Robot, load_robot
 
@@ -110,6 +113,15 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--stats-every", type=float, default=0.0, metavar="S", help="print bus counters every S s"
     )
+    parser.add_argument(
+        "--ft-link",
+        default=None,
+        metavar="PATH",
+        help="also emulate the Robotous RFT force/torque sensor under the base on a pty linked "
+        "here; it reads the simulated arm's base wrench (the --ft-* options as for forbal "
+        "emulate-ft; docs/ft-sensor.md)",
+    )
+    add_ft_options(parser, "ft-")
     parser.set_defaults(func=run)
 
 
@@ -125,6 +137,8 @@ def run(args: argparse.Namespace) -> int:
     # Checked before the emulator starts: a bad value would otherwise surface only after the
     # physics process has spawned (about 1 s), as that process's error.
     check_options(robot, baud=args.baud, faults=args.faults, counter_masses=args.counter_masses)
+    if args.ft_link:
+        check_ft_options(args, "ft-")
     emu = BusEmulator(
         robot,
         link_path=args.link,
@@ -142,6 +156,16 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _terminate)  # even if started with SIGINT ignored (&)
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # the bus thread gets the GIL promptly
     emu.start()
+    ft: FtEmulator | None = None
+    if args.ft_link:
+        # the sensor reads the very arm the servos move: its state and its counter masses
+        load = arm_load(emu.joint_state, dynamics_model(robot, args.counter_masses))
+        try:
+            ft = ft_emulator(args, prefix="ft-", link=args.ft_link, load=load).start()
+        except BaseException:
+            emu.stop()
+            raise
+        print(f"forbal emulate: F/T sensor {describe(ft)}", flush=True)
     ids = ", ".join(f"{j}={robot.servo(j).id}" for j in robot.joint_names)
     print(
         f"forbal emulate: {robot.name} servos ({ids}) on {emu.port_path} -> "
@@ -152,10 +176,14 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     last = time.monotonic()
-    seen = 0
+    seen = ft_seen = 0
     try:
-        while emu.running:
+        while emu.running and (ft is None or ft.running):
             time.sleep(0.1)
+            if ft is not None:
+                for event in ft.events[ft_seen:]:
+                    print(f"forbal emulate: F/T {event}", flush=True)
+                ft_seen = len(ft.events)
             st = emu.stats()
             events = st.pop("events")
             for event in events[seen:]:  # faults fired, ID changes
@@ -167,7 +195,12 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        if ft is not None:
+            ft.stop()
         emu.stop()
+    if ft is not None and ft.error is not None:
+        print(f"forbal emulate: F/T sensor stopped by {ft.error!r}", file=sys.stderr)
+        return 1
     if emu.error is not None:
         print(f"forbal emulate: stopped by {emu.error!r}", file=sys.stderr)
         return 1

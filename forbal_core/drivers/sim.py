@@ -192,6 +192,16 @@ class SimDriver(Driver):
                 raw={"position": ticks, "velocity": vel, "load_or_current": trq},
             )
 
+    def base_wrench(self) -> tuple[float, Array]:
+        """``(t_s, wrench (6,))``: the simulated arm's wrench on its base at frame O now (N,
+        N*m), continuous (what a force/torque sensor under the base measures); the time is on
+        the clock of :meth:`read_state`."""
+        with self._lock:
+            self._require()
+            self._sync()
+            t = self._wall0 + self.physics.t_s if self.realtime else self.physics.t_s
+            return float(t), self.physics.base_wrench()
+
     def write_goal(self, q_rad: ArrayLike) -> Array:
         """Clamp into the limits, round to whole ticks inside the limits, send; returns the
         goal sent, rad."""
