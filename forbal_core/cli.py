@@ -15,7 +15,16 @@ from collections.abc import Sequence
 from forbal_core.errors import ForbalError
 
 #: Library subcommands (modules in ``forbal_core.commands``), in the order ``--help`` lists them.
-COMMANDS = ("balance", "workspace", "plan", "experiment", "report", "advise", "emulate")
+COMMANDS = (
+    "balance",
+    "workspace",
+    "plan",
+    "experiment",
+    "report",
+    "advise",
+    "emulate",
+    "robot",
+)
 
 #: Every command name -> the module that registers it. The application commands live in the
 #: service packages; forbal_core must not depend on them, so they are imported only here, and
