@@ -29,6 +29,7 @@ from forbal_core.frames import frame_motion
 from forbal_core.kinematics import joint_positions
 from forbal_core.robot import Robot
 from forbal_core.workspace import workspace_outline
+from frontend.meshes import MeshDrawing
 
 Array = NDArray[np.float64]
 RGB = tuple[int, int, int]
@@ -161,6 +162,7 @@ class ArmDrawing:
         self._shafts: dict[str, Any] = {}
         self._com: Any = None
         self._frame: Any = None
+        self.meshes: MeshDrawing | None = None
         self._build()
 
     def _color(self, part: str) -> RGB:
@@ -227,6 +229,11 @@ class ArmDrawing:
         if self._show_com:
             self._com = s.add_icosphere(f"{p}/com", radius=0.011, color=COLORS["com"])
             s.add_label(f"{p}/com/label", "CoM", position=(0.0, 0.0, 0.02))
+        if robot.visual is not None and self._tint is None and self._opacity is None:
+            # The robot file names meshes: draw them, and drop the bars they replace.
+            self.meshes = MeshDrawing(s, robot, prefix=f"{p}/meshes")
+            for name in self.meshes.frames & set(self._links):
+                self._links[name].visible = False
         self.set_counter_masses(self._cm_config)
 
     def set_counter_masses(self, config: str | dict[str, float] | None) -> None:
@@ -269,6 +276,8 @@ class ArmDrawing:
             self._frame.position, self._frame.wxyz = f.p, wxyz_of(f.R)
         if self._com is not None:
             self._com.position = self.com(q)
+        if self.meshes is not None:
+            self.meshes.update(q)
         return True
 
     def com(self, q: ArrayLike) -> Array:
@@ -291,6 +300,10 @@ class ArmDrawing:
             self._com.visible = visible and self._show_com
         if self._frame is not None:
             self._frame.visible = visible
+        if self.meshes is not None:
+            self.meshes.set_visible(visible)
+            for name in self.meshes.frames & set(self._links):
+                self._links[name].visible = False
 
     def show_com(self, visible: bool) -> None:
         """Show or hide the CoM marker."""

@@ -37,7 +37,7 @@ from forbal_core.robot import Robot
 from forbal_core.urdf.bodies import FRAME_BODY
 from forbal_core.urdf.ros2_control import write_ros2_control
 from forbal_core.urdf.shape import PASSIVE_JOINTS, TREE, urdf_joint_candidates
-from forbal_core.urdf.transforms import transform
+from forbal_core.urdf.transforms import rpy_to_matrix, transform
 
 Array = NDArray[np.float64]
 
@@ -137,7 +137,7 @@ def _mesh_visuals(robot: Robot, frame: str, mesh_uri: str) -> list[yourdfpy.Visu
         geom = yourdfpy.Geometry(
             mesh=yourdfpy.Mesh(filename=filename, scale=np.asarray(m.scale, dtype=float))
         )
-        R = Rotation.from_euler("xyz", m.rpy_rad).as_matrix()
+        R = rpy_to_matrix(m.rpy_rad)
         out.append(
             yourdfpy.Visual(
                 name=f"{frame}_mesh{i}", origin=transform(R, m.xyz_m), geometry=geom, material=_GREY
@@ -287,7 +287,13 @@ def export_urdf(
     model = yourdfpy.Robot(
         name=robot.name, links=list(links.values()), joints=joints, materials=[_GREY, _STEEL]
     )
-    urdf = yourdfpy.URDF(robot=model, build_scene_graph=True, load_meshes=False)
+    # filename_handler_null: write mesh names as given (the default handler rewrites them).
+    urdf = yourdfpy.URDF(
+        robot=model,
+        build_scene_graph=True,
+        load_meshes=False,
+        filename_handler=yourdfpy.filename_handler_null,
+    )
     root = urdf.write_xml().getroot()
     root.insert(0, etree.Comment(_closure_comment(robot, T0)))
     if ros2_control:

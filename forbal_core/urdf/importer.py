@@ -39,6 +39,7 @@ from forbal_core.urdf.shape import (
     load_urdf_model,
 )
 from forbal_core.urdf.source import read_urdf
+from forbal_core.urdf.visuals import read_meshes
 
 Array = NDArray[np.float64]
 
@@ -358,6 +359,11 @@ def import_urdf(
     notes += body_notes
     data["bodies"] = bodies
     data["counter_masses"] = counter_masses_from(base, cm, counter_mass_set, tree, comments, notes)
+    visual, mesh_notes = read_meshes(tree, fixed)
+    notes += mesh_notes
+    if visual is not None:
+        data["visual"] = visual
+        comments["visual.mesh_dir"] = "the folder of the URDF's <visual><mesh> files"
     r2c = read_ros2_control(source.root, joints=JOINTS[tree.variant], path=source.path)
     _apply_ros2_control(data, r2c, comments, notes)
     header = [
