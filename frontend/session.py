@@ -157,7 +157,10 @@ class Session:
 
     def take_control(self) -> None:
         """Acquire the lease (taking it over from another holder)."""
-        takeover = self.holder_name not in (None, self.name)
+        # The lease id, not the name, identifies the holder: a tab that lost its id (the
+        # backend restarted its lease table, a reconnect) takes over even from its own name.
+        holder = self.holder_name
+        takeover = holder is not None and (holder != self.name or self.api.lease_id is None)
         if self.call("Take control", self.api.acquire, takeover=takeover) is not None:
             self._last_renew = time.monotonic()
             self.app.poll_control()

@@ -102,9 +102,13 @@ def control(svc: Svc) -> dict[str, Any]:
 )
 def acquire(body: AcquireRequest, request: Request, svc: Svc) -> dict[str, Any]:
     """Take the control lease. 403 naming the holder if another client has it, unless
-    ``takeover`` is true (the previous holder becomes a viewer at once)."""
+    ``takeover`` is true (the previous holder becomes a viewer at once). The holder renews its
+    lease by sending its id in ``X-Forbal-Lease``; the holder's name alone proves nothing."""
     lease = svc.access.leases.acquire(
-        body.client_name, svc.access.client_host(request), takeover=body.takeover
+        body.client_name,
+        svc.access.client_host(request),
+        takeover=body.takeover,
+        lease_id=request.headers.get(LEASE_HEADER),
     )
     return _lease_out(svc, lease)
 
