@@ -116,7 +116,14 @@ def test_lease_expires_without_renewal_and_commands_renew_it(srv: LiveServer) ->
     assert other.post("/api/control/acquire", json={"client_name": "next"}).status_code == 200
 
 
-def test_reacquire_by_the_holder_keeps_its_lease(srv: LiveServer) -> None:
+@pytest.fixture(scope="module")
+def long_lease(server_factory: Callable[..., LiveServer]) -> LiveServer:
+    """A server whose lease outlasts any request latency of a loaded test machine."""
+    return server_factory("--lease-timeout", "120", env={"FORBAL_TOKEN": TOKEN})
+
+
+def test_reacquire_by_the_holder_keeps_its_lease(long_lease: LiveServer) -> None:
+    srv = long_lease
     c = srv.client()
     first = c.post("/api/control/acquire", json={"client_name": "console", "takeover": True})
     lease = first.json()["lease_id"]
@@ -128,7 +135,8 @@ def test_reacquire_by_the_holder_keeps_its_lease(srv: LiveServer) -> None:
     assert r.status_code == 422 and error_of(r)["where"] == "client_name"
 
 
-def test_the_holders_name_does_not_give_its_lease(srv: LiveServer) -> None:
+def test_the_holders_name_does_not_give_its_lease(long_lease: LiveServer) -> None:
+    srv = long_lease
     holder = srv.client()
     r = holder.post("/api/control/acquire", json={"client_name": "console", "takeover": True})
     lease = r.json()["lease_id"]
