@@ -94,12 +94,15 @@ class BackendRunExecutor:
         wanted = req.program
         for stored in self.svc.store.list_programs():
             p = stored.program
-            if (p.name, p.robot, p.space, p.interpolation, p.accel_time_s, p.t_s, p.values) == (
+            key = (p.name, p.robot, p.space, p.interpolation, p.accel_time_s, p.time_law)
+            if (*key, p.end_tangents, p.t_s, p.values) == (
                 wanted.name,
                 wanted.robot,
                 wanted.space,
                 wanted.interpolation,
                 wanted.accel_time_s,
+                wanted.time_law,
+                wanted.end_tangents,
                 wanted.t_s,
                 wanted.values,
             ):
@@ -118,6 +121,8 @@ class BackendRunExecutor:
         return {
             "space": program.interpolation_space,
             "accel_time_s": DEFAULT_ACCEL_TIME_S if accel is None else float(accel),
+            "time_law": program.planned_time_law,
+            "end_tangents": program.planned_end_tangents,
             "dt_s": float(spec.get("dt_s", 0.01)),
             "speed_scale": 1.0,
             "repetitions": 1,

@@ -12,6 +12,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from forbal_core.programs import MAX_WAYPOINTS
+from forbal_core.trajectory import EndTangents, TimeLaw
 
 Space = Literal["task", "joint"]
 JogSpace = Literal["joint", "cartesian"]
@@ -137,13 +138,17 @@ class WaypointIn(_Request):
 
 
 class ProgramIn(_Request):
-    """A program as JSON (SI units). ``robot`` defaults to the server's robot variant."""
+    """A program as JSON (SI units). ``robot`` defaults to the server's robot variant;
+    ``time_law`` / ``end_tangents`` absent mean ``extend`` / ``estimated`` (as before they
+    existed); the authors' are ``keep-duration`` / ``zero``."""
 
     name: str = Field(min_length=1, max_length=500)
     robot: Literal["forbal2", "forbal5"] | None = None
     space: Space
     interpolation: Space | None = None
     accel_time_s: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
+    time_law: TimeLaw | None = None
+    end_tangents: EndTangents | None = None
     description: str = Field(default="", max_length=10_000)
     waypoints: list[WaypointIn] = Field(min_length=1, max_length=MAX_WAYPOINTS)
 
@@ -179,6 +184,8 @@ class ProgramOut(_Response):
     space: Space
     interpolation: Space
     accel_time_s: float | None
+    time_law: TimeLaw = Field(description="the time law planning uses (stored or the default)")
+    end_tangents: EndTangents = Field(description="the end tangents planning uses")
     description: str
     columns: list[str]
     n_waypoints: int
@@ -195,6 +202,8 @@ class RunParams(_Request):
 
     space: Space | None = Field(default=None, description="interpolation space (program's)")
     accel_time_s: float | None = Field(default=None, ge=0.0, le=60.0, allow_inf_nan=False)
+    time_law: TimeLaw | None = Field(default=None, description="override (program's)")
+    end_tangents: EndTangents | None = Field(default=None, description="override (program's)")
     dt_s: float = Field(default=0.01, ge=1e-4, le=1.0, allow_inf_nan=False)
     speed_scale: float = Field(default=1.0, ge=0.01, le=100.0, allow_inf_nan=False)
     repetitions: int = Field(default=1, ge=1, le=1000)

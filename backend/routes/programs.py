@@ -44,6 +44,8 @@ def program_out(sp: StoredProgram) -> dict[str, Any]:
         "space": p.space,
         "interpolation": p.interpolation_space,
         "accel_time_s": p.accel_time_s,
+        "time_law": p.planned_time_law,
+        "end_tangents": p.planned_end_tangents,
         "description": p.description,
         "columns": list(p.columns),
         "n_waypoints": len(p.t_s),
@@ -107,6 +109,8 @@ def program_from_body(svc: Services, body: ProgramIn) -> Program:
         values=tuple(rows),
         interpolation=body.interpolation,
         accel_time_s=body.accel_time_s,
+        time_law=body.time_law,
+        end_tangents=body.end_tangents,
         description=body.description,
     )
 
@@ -193,6 +197,12 @@ async def upload_program(
     format: Annotated[str | None, Form(description="csv or json (default: suffix)")] = None,
     interpolation: Annotated[Literal["task", "joint"] | None, Form()] = None,
     accel_time_s: Annotated[float | None, Form(ge=0.0, le=60.0)] = None,
+    time_law: Annotated[
+        Literal["keep-duration", "extend"] | None, Form(description="default: the file's")
+    ] = None,
+    end_tangents: Annotated[
+        Literal["zero", "estimated"] | None, Form(description="default: the file's")
+    ] = None,
     validate: Validate = True,
 ) -> dict[str, Any]:
     """Upload a waypoint file (multipart field ``file``); at most ``max_upload_bytes``."""
@@ -215,6 +225,8 @@ async def upload_program(
             name=name or upload_stem(file.filename),
             interpolation=interpolation,
             accel_time_s=accel_time_s,
+            time_law=time_law,
+            end_tangents=end_tangents,
         )
         if validate:
             check_feasible(svc, program)
@@ -267,7 +279,9 @@ def download_program(
     format: Annotated[Literal["csv", "json"], Query(description="file format")] = "json",
 ) -> Response:
     """The program as a waypoint file (SI units) that upload reads back to the same program.
-    CSV holds only the table (interpolation and acceleration time are JSON-only)."""
+    CSV: a program that names its time law or end tangents starts with ``# key: value`` settings
+    lines; one that names neither is the plain table (interpolation and acceleration time are
+    then JSON-only)."""
     sp = svc.store.get_program(program_id)
     text = write_program(sp.program, format)
     media = "text/csv" if format == "csv" else "application/json"

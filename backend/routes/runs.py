@@ -51,6 +51,8 @@ def resolved_params(svc: Services, program: Program, p: RunParams) -> dict[str, 
     return {
         "space": p.space or program.interpolation_space,
         "accel_time_s": DEFAULT_ACCEL_TIME_S if accel is None else accel,
+        "time_law": p.time_law or program.planned_time_law,
+        "end_tangents": p.end_tangents or program.planned_end_tangents,
         "dt_s": p.dt_s,
         "speed_scale": p.speed_scale,
         "repetitions": p.repetitions,
@@ -66,6 +68,8 @@ def _check(svc: Services, program: Program, params: dict[str, Any]) -> Trajector
         accel_time_s=params["accel_time_s"],
         dt_s=params["dt_s"],
         speed_scale=params["speed_scale"],
+        time_law=params["time_law"],
+        end_tangents=params["end_tangents"],
     )
 
 
@@ -252,6 +256,8 @@ def start_run(
             accel_time_s=params["accel_time_s"],
             dt_s=params["dt_s"],
             speed_scale=params["speed_scale"],
+            time_law=params["time_law"],
+            end_tangents=params["end_tangents"],
         )
         previous = svc.counter_masses
         changed = body.counter_masses is not None and body.counter_masses != previous

@@ -108,14 +108,19 @@ def _random_program(seed: int, robot: str, space: str) -> Program:
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 30))
     cols = len(ROBOTS[robot].pose_axes if space == "task" else ROBOTS[robot].joint_names)
+    t = np.cumsum(rng.uniform(1e-3, 2.0, n))
+    accel = float(rng.uniform(0, 1)) if seed % 3 else None
+    short = (0.5 if accel is None else accel) >= (t[-1] - t[0]) / 2
     return Program(
         name=f"random{seed}",
         robot=robot,  # type: ignore[arg-type]
         space=space,  # type: ignore[arg-type]
-        t_s=tuple(np.cumsum(rng.uniform(1e-3, 2.0, n)).tolist()),
+        t_s=tuple(t.tolist()),
         values=tuple(tuple(row) for row in rng.normal(size=(n, cols)).tolist()),
         interpolation="joint" if seed % 2 else "task",
-        accel_time_s=float(rng.uniform(0, 1)) if seed % 3 else None,
+        accel_time_s=accel,
+        time_law=(None, "extend", None if short else "keep-duration")[seed % 3],  # type: ignore[arg-type]
+        end_tangents=(None, "zero", "estimated", None)[seed % 4],  # type: ignore[arg-type]
         description="random program",
     )
 
@@ -137,7 +142,14 @@ def _programs() -> list[Program]:
 def test_round_trip_parse_of_write_is_identity(program: Program) -> None:
     text = write_program(program, "json")
     assert parse_program(text, "json", name="other") == program
-    # CSV is only the table: interpolation and acceleration time come from the caller.
+    if program.time_law is not None or program.end_tangents is not None:
+        # CSV with settings lines carries the planning settings itself.
+        text = write_program(program, "csv")
+        assert text.startswith("# interpolation: ")
+        csv = parse_program(text, "csv", robot=program.robot, name=program.name)
+        assert csv == dataclasses.replace(program, description="")
+        return
+    # A plain CSV table: interpolation and acceleration time come from the caller.
     csv = parse_program(
         write_program(program, "csv"),
         "csv",
@@ -192,6 +204,101 @@ def test_validation_names_rows_and_counts_further_problems() -> None:
         validate_program(program, ROBOTS["forbal2"])
     assert info.value.where == "row 3"
     assert "more problems" in info.value.message and info.value.allowed is None
+
+
+# ------------------------------------------------------------------ time law, end tangents
+def test_files_without_time_law_keep_their_old_timing() -> None:
+    """No ``time_law`` / ``end_tangents`` (every file written before they existed): extend."""
+    text = "t,x,z\n0.0,0.22,0.22\n1.0,0.32,0.32\n2.0,0.42,0.22\n3.0,0.32,0.12\n4.0,0.22,0.22\n"
+    program = parse_program(text, "csv")
+    assert program.time_law is None and program.end_tangents is None
+    assert (program.planned_time_law, program.planned_end_tangents) == ("extend", "estimated")
+    traj = validate_program(program, ROBOTS["forbal2"])
+    assert traj.duration_s == pytest.approx(4.5) and traj.n_samples == 451
+    assert write_program(program, "csv") == text  # still written as the plain table
+    doc = json.loads(write_program(program, "json"))
+    assert "time_law" not in doc and "end_tangents" not in doc
+
+
+def test_time_law_and_end_tangents_in_json_csv_and_overrides() -> None:
+    rows = "t,x,z\n0,0.22,0.22\n1,0.32,0.32\n2,0.42,0.22\n3,0.32,0.12\n4,0.22,0.22\n"
+    head = "# the authors' diamond\n# time_law: keep-duration\n# end_tangents: zero\n"
+    program = parse_program(head + "# accel_time_s: 0.25\n\n" + rows, "csv")
+    assert (program.time_law, program.end_tangents, program.accel_time_s) == (
+        "keep-duration",
+        "zero",
+        0.25,
+    )
+    assert program.origin is not None and program.origin.rows[0] == 7  # rows as in an editor
+    traj = validate_program(program, ROBOTS["forbal2"])
+    assert traj.n_samples == 402 and traj.waypoint_times_s[1] == pytest.approx(1.0625)
+    assert (traj.time_law, traj.end_tangents) == ("keep-duration", "zero")
+    again = validate_program(program, ROBOTS["forbal2"], time_law="extend")  # caller override
+    assert again.duration_s == pytest.approx(4.25)
+    doc = json.loads(write_program(program, "json"))
+    assert doc["time_law"] == "keep-duration" and doc["end_tangents"] == "zero"
+    back = parse_program(write_program(program, "json"), "json", end_tangents="estimated")
+    assert back.end_tangents == "estimated" and back.time_law == "keep-duration"
+    csv_back = parse_program(write_program(program, "csv"), "csv", time_law="extend")
+    assert csv_back.time_law == "extend" and csv_back.accel_time_s == 0.25
+
+
+def _json(setting: str) -> str:
+    wp = '[{"t": 0, "x": 0.3, "z": 0.2}, {"t": 1, "x": 0.3, "z": 0.25}]'
+    return '{"robot": "forbal2", "space": "task", ' + setting + ', "waypoints": ' + wp + "}"
+
+
+@pytest.mark.parametrize(
+    ("text", "fmt", "where", "fragment"),
+    [
+        (
+            "# time_law: faster\nt,x,z\n0,0.3,0.2\n1,0.3,0.25\n",
+            "csv",
+            "row 1, time_law",
+            "must be one of",
+        ),
+        ("# speed: 2\nt,x,z\n0,0.3,0.2\n1,0.3,0.25\n", "csv", "row 1", "unknown setting 'speed'"),
+        (
+            "#end_tangents: zero\n# end_tangents: zero\nt,x,z\n0,0.3,0.2\n1,0.3,0.2\n",
+            "csv",
+            "row 2",
+            "given twice",
+        ),
+        (
+            "# accel_time_s: fast\nt,x,z\n0,0.3,0.2\n1,0.3,0.25\n",
+            "csv",
+            "row 1, accel_time_s",
+            "not a number",
+        ),
+        (
+            _json('"time_law": "stretch"'),
+            "json",
+            "time_law",
+            "must be one of",
+        ),
+        (
+            _json('"end_tangents": 0'),
+            "json",
+            "end_tangents",
+            "not a string",
+        ),
+        (
+            _json('"time_law": "keep-duration"'),
+            "json",
+            "accel_time_s",
+            "t_a < T/2 = 0.5 s",
+        ),
+    ],
+)
+def test_bad_time_law_settings_are_named(text: str, fmt: str, where: str, fragment: str) -> None:
+    with pytest.raises(ProgramFormatError) as info:
+        parse_program(text, fmt)  # type: ignore[arg-type]
+    assert info.value.where == where and fragment in info.value.message
+
+
+def test_a_free_comment_before_the_header_is_ignored() -> None:
+    p = parse_program("# drawn by hand, 2026\n#\nt,x,z\n0,0.3,0.2\n1,0.3,0.25\n", "csv")
+    assert p.time_law is None and p.origin is not None and p.origin.rows == (4, 5)
 
 
 # ------------------------------------------------------------------------ paper files
