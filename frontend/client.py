@@ -192,6 +192,15 @@ class BackendClient:
         out: Json = self._json("GET", "/api/robot")
         return out
 
+    def robot_model(self) -> Json:
+        """``GET /api/robot/model``: the whole robot model (``model``) and its mesh URLs."""
+        out: Json = self._json("GET", "/api/robot/model")
+        return out
+
+    def robot_mesh(self, index: int) -> bytes:
+        """``GET /api/robot/meshes/{index}``: the bytes of one mesh of the robot file."""
+        return self.request("GET", f"/api/robot/meshes/{int(index)}", timeout_s=30.0).content
+
     def driver(self) -> Json:
         """``GET /api/driver``: kind, port, baud, latency timer, servos and the connect notes."""
         out: Json = self._json("GET", "/api/driver", timeout_s=3.0)

@@ -20,6 +20,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,7 +28,8 @@ import viser
 
 from forbal_core.errors import ForbalError
 from forbal_core.kinematics import joint_positions
-from forbal_core.robot import Robot, load_robot
+from forbal_core.robot import Robot, load_robot, robot_from_dict
+from forbal_core.robot_visual import Mesh
 from forbal_core.workspace import workspace_outline
 from frontend.client import BackendClient, BackendError, StateStream
 from frontend.draft import ProgramDraft
@@ -43,12 +45,16 @@ PANEL_RATE_HZ = 4.0
 RUN_PATH_RGB = (60, 110, 220)
 
 
-def robot_from_info(info: dict[str, Any]) -> Robot:
-    """The robot model for drawing: the shipped model of the backend's variant with the
-    backend's current limits (``GET /api/robot``)."""
+def robot_from_info(info: dict[str, Any], model: dict[str, Any] | None = None) -> Robot:
+    """The robot model for drawing: the backend's own model (``GET /api/robot/model``, so a
+    lab's robot file and its meshes are drawn as they are), else the shipped model of its
+    variant; with the backend's current limits (``GET /api/robot``)."""
     name = str(info.get("name", ""))
     variant = str(info.get("variant", "forbal2"))
-    robot = load_robot(name if name in ("forbal2", "forbal5") else variant)
+    if model is not None:
+        robot = robot_from_dict(model, origin="GET /api/robot/model")
+    else:
+        robot = load_robot(name if name in ("forbal2", "forbal5") else variant)
     limits = info.get("joint_limits_rad")
     if isinstance(limits, dict) and limits:
         merged = dict(robot.joint_limits_rad) | {k: list(v) for k, v in limits.items()}
@@ -97,7 +103,7 @@ class ConsoleApp:
         self.api = BackendClient.connect(backend_url, token=token)
         self.plot_rate_hz = float(plot_rate_hz)
         self.robot_info = wait_for_backend(self.api, connect_timeout_s)
-        self.robot = robot_from_info(self.robot_info)
+        self.robot = robot_from_info(self.robot_info, self._backend_model())
         self.outline_xz = workspace_outline(self.robot, max_step_rad=0.01)
         self.server = viser.ViserServer(host=host, port=port, label="Forbal Console", verbose=False)
         self.stream = StateStream(self.api.base_url, token=token, rate_hz=50.0)
@@ -117,6 +123,20 @@ class ConsoleApp:
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
 
+    def _backend_model(self) -> dict[str, Any] | None:
+        """The backend's robot model, None from a backend without ``/api/robot/model``."""
+        try:
+            got = self.api.robot_model()
+        except BackendError as exc:
+            log.info("backend has no robot model endpoint (%s): drawing the shipped model", exc)
+            return None
+        model = got.get("model") if isinstance(got, dict) else None
+        return model if isinstance(model, dict) else None
+
+    def _backend_mesh(self, index: int, mesh: Mesh) -> tuple[bytes, str]:
+        """Mesh bytes from the backend (the console may run on another machine)."""
+        return self.api.robot_mesh(index), Path(mesh.file).suffix.lstrip(".").lower()
+
     # ---------------------------------------------------------------------------- scene
     def _build_scene(self) -> None:
         s = self.server.scene
@@ -126,7 +146,9 @@ class ConsoleApp:
         add_floor(s)
         self.workspace = WorkspaceDrawing(s, self.robot)
         cm = (self.robot_info.get("counter_masses") or {}).get("config")
-        self.arm = ArmDrawing(s, self.robot, prefix="/arm", counter_masses=cm)
+        self.arm = ArmDrawing(
+            s, self.robot, prefix="/arm", counter_masses=cm, mesh_source=self._backend_mesh
+        )
         self._cm_drawn = cm
         self.trail = Trail(s, "/trail")
         self.run_path = s.add_line_segments(

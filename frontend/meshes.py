@@ -8,28 +8,54 @@ and sent once with viser's ``add_mesh_trimesh``; afterwards only their poses cha
 
 from __future__ import annotations
 
+import io
 import logging
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import trimesh
 import viser
 import viser.transforms as vtf
 from numpy.typing import ArrayLike, NDArray
 
 from forbal_core.frames import frame_motion
 from forbal_core.robot import Robot
+from forbal_core.robot_visual import Mesh
 from forbal_core.urdf.transforms import rpy_to_matrix
+
+if TYPE_CHECKING:
+    import trimesh
 
 log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 
 
-def load_mesh(path: str, scale: ArrayLike) -> trimesh.Trimesh:
-    """One mesh file as a single scaled triangle mesh (scenes are concatenated)."""
-    loaded = trimesh.load(path, force="mesh")
+#: Reads mesh ``index`` of ``robot.visual.meshes``: ``(bytes, file type such as "stl")``.
+MeshSource = Callable[[int, Mesh], tuple[bytes, str]]
+
+
+def disk_source(robot: Robot) -> MeshSource:
+    """Mesh bytes from the robot file's mesh folder on this machine."""
+
+    def read(index: int, mesh: Mesh) -> tuple[bytes, str]:
+        assert robot.visual is not None
+        path = robot.visual.path(mesh.file)
+        return path.read_bytes(), path.suffix.lstrip(".").lower()
+
+    return read
+
+
+def load_mesh(data: bytes, file_type: str, scale: ArrayLike) -> trimesh.Trimesh:
+    """One mesh file's bytes as a single scaled triangle mesh (scenes are concatenated).
+
+    Raises:
+        ValueError: Not a mesh trimesh can read, or no triangles in it.
+    """
+    import trimesh  # only a robot with meshes pays for it (seconds of import on a busy machine)
+
+    loaded = trimesh.load(io.BytesIO(data), file_type=file_type, force="mesh")
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise ValueError(f"{path}: no triangles in it")
+        raise ValueError(f"no triangles in this .{file_type}")
     mesh = loaded.copy()
     mesh.apply_scale(np.asarray(scale, dtype=float))
     return mesh
@@ -42,12 +68,21 @@ class MeshDrawing:
         scene: Where to draw.
         robot: A robot whose ``visual`` names meshes.
         prefix: Scene-tree name of the group.
+        source: Where mesh bytes come from (default: the mesh folder on this machine; the
+            console reads them from the backend, ``GET /api/robot/meshes/{i}``).
 
     Attributes:
         frames: The frames that carry at least one drawn mesh.
     """
 
-    def __init__(self, scene: viser.SceneApi, robot: Robot, *, prefix: str) -> None:
+    def __init__(
+        self,
+        scene: viser.SceneApi,
+        robot: Robot,
+        *,
+        prefix: str,
+        source: MeshSource | None = None,
+    ) -> None:
         self.robot = robot
         self.handles: list[Any] = []
         self._offsets: list[tuple[str, Array, Array]] = []
@@ -55,12 +90,12 @@ class MeshDrawing:
         if visual is None:
             self.frames: set[str] = set()
             return
+        read = source if source is not None else disk_source(robot)
         for i, m in enumerate(visual.meshes):
-            path = visual.path(m.file)
             try:
-                mesh = load_mesh(str(path), m.scale)
-            except Exception as exc:  # trimesh raises ValueError, OSError, KeyError ...
-                log.warning("mesh %s of frame %s not drawn: %s", path, m.frame, exc)
+                mesh = load_mesh(*read(i, m), m.scale)
+            except Exception as exc:  # OSError, BackendError, trimesh's ValueError/KeyError ...
+                log.warning("mesh %s of frame %s not drawn: %s", m.file, m.frame, exc)
                 continue
             h = scene.add_mesh_trimesh(f"{prefix}/mesh_{i}_{m.frame}", mesh)
             self.handles.append(h)

@@ -29,7 +29,7 @@ from forbal_core.frames import frame_motion
 from forbal_core.kinematics import joint_positions
 from forbal_core.robot import Robot
 from forbal_core.workspace import workspace_outline
-from frontend.meshes import MeshDrawing
+from frontend.meshes import MeshDrawing, MeshSource
 
 Array = NDArray[np.float64]
 RGB = tuple[int, int, int]
@@ -135,6 +135,7 @@ class ArmDrawing:
         tint: Draw every part in this colour (a ghost), else the part colours.
         counter_masses: Counter-mass configuration to size the spheres (None: file default).
         show_com: Draw the centre-of-mass marker of the moving bodies.
+        mesh_source: Where the robot file's meshes are read from (default: its mesh folder).
     """
 
     def __init__(
@@ -147,8 +148,10 @@ class ArmDrawing:
         tint: RGB | None = None,
         counter_masses: str | dict[str, float] | None = None,
         show_com: bool = True,
+        mesh_source: MeshSource | None = None,
     ) -> None:
         self.robot = robot
+        self._mesh_source = mesh_source
         self.scene = scene
         self.prefix = prefix
         self._tint = tint
@@ -231,7 +234,7 @@ class ArmDrawing:
             s.add_label(f"{p}/com/label", "CoM", position=(0.0, 0.0, 0.02))
         if robot.visual is not None and self._tint is None and self._opacity is None:
             # The robot file names meshes: draw them, and drop the bars they replace.
-            self.meshes = MeshDrawing(s, robot, prefix=f"{p}/meshes")
+            self.meshes = MeshDrawing(s, robot, prefix=f"{p}/meshes", source=self._mesh_source)
             for name in self.meshes.frames & set(self._links):
                 self._links[name].visible = False
         self.set_counter_masses(self._cm_config)
