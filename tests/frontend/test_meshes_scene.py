@@ -26,13 +26,14 @@ def server() -> Iterator[viser.ViserServer]:
 
 
 def _robot_with_meshes(tmp_path: Path) -> Robot:
-    trimesh.creation.box(extents=(0.4, 0.02, 0.01)).export(tmp_path / "bar.stl")
+    # .dae like the authors' meshes (read through pycollada)
+    trimesh.creation.box(extents=(0.4, 0.02, 0.01)).export(tmp_path / "bar.dae")
     trimesh.creation.icosphere(radius=0.01).export(tmp_path / "tool.obj")
     data = load_robot("forbal5").model_dump(mode="json", exclude_none=True)
     data["visual"] = {
         "mesh_dir": str(tmp_path),
         "meshes": [
-            {"frame": "link11", "file": "bar.stl", "xyz_m": [0.0, 0.0, 0.0]},
+            {"frame": "link11", "file": "bar.dae", "xyz_m": [0.0, 0.0, 0.0]},
             {"frame": "implement", "file": "tool.obj", "xyz_m": [0.0, 0.0, 0.01]},
         ],
     }
@@ -55,7 +56,7 @@ def test_meshes_drawn_and_moved_with_their_frames(
     expected_tool = f["implement"].p + f["implement"].R @ np.array([0.0, 0.0, 0.01])
     np.testing.assert_allclose(tool.position, expected_tool, atol=1e-6)
     # The mesh's orientation is its frame's.
-    R = np.asarray(__import__("viser").transforms.SO3(np.asarray(bar.wxyz)).as_matrix())
+    R = np.asarray(viser.transforms.SO3(np.asarray(bar.wxyz)).as_matrix())
     np.testing.assert_allclose(R, f["link11"].R, atol=1e-6)
 
 
@@ -71,6 +72,6 @@ def test_primitives_without_meshes_and_for_ghosts(
 
 def test_unreadable_mesh_is_skipped(server: viser.ViserServer, tmp_path: Path) -> None:
     robot = _robot_with_meshes(tmp_path)
-    (tmp_path / "bar.stl").write_text("not a mesh")
+    (tmp_path / "bar.dae").write_text("not a mesh")
     arm = ArmDrawing(server.scene, robot, prefix="/arm2")
     assert arm.meshes is not None and arm.meshes.frames == {"implement"}
