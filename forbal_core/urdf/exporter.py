@@ -22,7 +22,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import yourdfpy
@@ -126,7 +125,7 @@ def _primitive(frame: str, robot: Robot) -> list[yourdfpy.Visual]:
 
 def _mesh_visuals(robot: Robot, frame: str, mesh_uri: str) -> list[yourdfpy.Visual] | None:
     """The robot file's meshes on ``frame`` (None when the file names no mesh folder)."""
-    visual = getattr(robot, "visual", None)
+    visual = robot.visual
     if visual is None or not visual.meshes:
         return None
     out = []
@@ -317,7 +316,7 @@ def _counter_mass_links(
             raise UrdfError(f"link name {name!r} is taken by a body", where=f"bodies.{name}")
         I = cm.ring_inertia_kg_m2(mass)
         visuals = []
-        radii = getattr(cm, "ring_radii_m", None)
+        radii = cm.ring_radii_m
         if radii is not None:
             ri, ro = radii
             t = mass / (cm.ring_density_kg_m3 * np.pi * (ro * ro - ri * ri))
@@ -366,8 +365,3 @@ def write_urdf(result: ExportResult, path: str | Path) -> Path:
     tmp.write_text(result.xml, encoding="utf-8")
     tmp.replace(out)
     return out
-
-
-def joint_names(robot: Robot) -> dict[str, Any]:
-    """Console joint -> URDF joint name for ``robot``'s variant."""
-    return {j: urdf_joint_candidates(j)[0] for j in TREE[robot.variant]}

@@ -32,6 +32,7 @@ from forbal_core.urdf.bodies import counter_masses_from, read_bodies
 from forbal_core.urdf.ros2_control import Ros2Control, read_ros2_control
 from forbal_core.urdf.shape import (
     PASSIVE_JOINTS,
+    TREE,
     FiveBarTree,
     find_five_bar,
     joint_xpath,
@@ -163,8 +164,6 @@ def _joint_signs(tree: FiveBarTree, robot: Robot) -> dict[str, float]:
     Raises:
         UrdfError: A joint that turns about another axis than the console's.
     """
-    from forbal_core.urdf.shape import TREE
-
     signs: dict[str, float] = {}
     d = _PROBE_RAD
     order = ("q0", "q11", "q21", "q12", "q22", "q3", "q4")

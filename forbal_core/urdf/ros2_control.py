@@ -13,7 +13,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from lxml import etree
 
@@ -120,11 +119,9 @@ def write_ros2_control(robot: Robot, urdf_names: dict[str, str], *, name: str) -
     el = etree.Element("ros2_control", name=name, type="system")
     hw = etree.SubElement(el, "hardware")
     etree.SubElement(hw, "plugin").text = PLUGIN
-    bus: Any = getattr(robot, "bus", None)
-    port = getattr(bus, "port", None) or "/dev/ttyUSB0"
+    port = robot.bus.port or "/dev/ttyUSB0"
     etree.SubElement(hw, "param", name="usb_port").text = port
-    baud = getattr(bus, "baud", None) or 1_000_000
-    etree.SubElement(hw, "param", name="baud_rate").text = str(int(baud))
+    etree.SubElement(hw, "param", name="baud_rate").text = str(int(robot.bus.baud))
     for s in robot.servos:
         j = etree.SubElement(el, "joint", name=urdf_names[s.joint])
         etree.SubElement(j, "param", name="id").text = str(s.id)
