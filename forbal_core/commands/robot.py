@@ -81,8 +81,8 @@ def register(subparsers: Any) -> None:
         "--mesh-uri",
         choices=("path", "file", "package"),
         default="path",
-        help="mesh file names: absolute path (MuJoCo, yourdfpy), file:// (RViz) or the mesh "
-        "folder's package:// URI (default: path)",
+        help="mesh file names: absolute path (MuJoCo, yourdfpy), file:// or package://pkg/... "
+        "of the ROS package the meshes sit in (RViz, robot_state_publisher; default: path)",
     )
     exp.set_defaults(func=run_export)
 

@@ -34,6 +34,7 @@ from forbal_core.frames import frame_motion
 from forbal_core.kinematics import joint_positions
 from forbal_core.robot import Robot
 from forbal_core.urdf.bodies import FRAME_BODY
+from forbal_core.urdf.packages import package_name
 from forbal_core.urdf.ros2_control import write_ros2_control
 from forbal_core.urdf.shape import PASSIVE_JOINTS, TREE, urdf_joint_candidates
 from forbal_core.urdf.transforms import rpy_to_matrix, transform
@@ -123,6 +124,17 @@ def _primitive(frame: str, robot: Robot) -> list[yourdfpy.Visual]:
     return out
 
 
+def _package_uri(path: Path) -> str | None:
+    """``package://pkg/rel`` for a file inside a ROS package (a folder with package.xml above
+    it), as RViz and robot_state_publisher expect; None outside any package."""
+    p = path.resolve()
+    for folder in p.parents:
+        name = package_name(folder)
+        if name is not None:
+            return f"package://{name}/{p.relative_to(folder).as_posix()}"
+    return None
+
+
 def _mesh_visuals(robot: Robot, frame: str, mesh_uri: str) -> list[yourdfpy.Visual] | None:
     """The robot file's meshes on ``frame`` (None when the file names no mesh folder)."""
     visual = robot.visual
@@ -132,7 +144,8 @@ def _mesh_visuals(robot: Robot, frame: str, mesh_uri: str) -> list[yourdfpy.Visu
     for i, m in enumerate(visual.meshes):
         if m.frame != frame:
             continue
-        filename = visual.uri(m.file, style=mesh_uri)
+        filename = _package_uri(visual.path(m.file)) if mesh_uri == "package" else None
+        filename = filename or visual.uri(m.file, style=mesh_uri)
         geom = yourdfpy.Geometry(
             mesh=yourdfpy.Mesh(filename=filename, scale=np.asarray(m.scale, dtype=float))
         )
@@ -160,8 +173,9 @@ def export_urdf(
             file's default; ``"none"`` writes none).
         ros2_control: Also write the authors' dynamixel ``<ros2_control>`` block (IDs, gains,
             baud) so the file runs on their ROS 2 set-up.
-        mesh_uri: How mesh files are named: ``path`` (absolute path), ``file`` (``file://``,
-            RViz) or ``package`` (keep a ``package://`` mesh folder as it is).
+        mesh_uri: How mesh files are named: ``path`` (absolute path), ``file`` (``file://``)
+            or ``package`` (``package://pkg/...`` of the ROS package the file sits in, for RViz;
+            a path where it sits in none).
 
     Raises:
         UrdfError: The model cannot be written (e.g. a body on a frame URDF cannot hold).

@@ -36,6 +36,9 @@ def test_package_mesh_imported_written_and_exported(tmp_path: Path) -> None:
     # Export names the mesh by its absolute path (or file://); re-import finds it again.
     exported = export_urdf(loaded, mesh_uri="file")
     assert (pkg / "meshes" / "ee.stl").resolve().as_uri() in exported.xml
+    # For RViz: the mesh inside its ROS package is named package://pkg/... again.
+    as_ros = export_urdf(loaded, mesh_uri="package").xml
+    assert 'filename="package://lab_description/meshes/ee.stl"' in as_ros
     back = import_urdf(write_urdf(export_urdf(loaded), tmp_path / "again.urdf")).robot
     assert back.visual is not None and back.visual.meshes[0].frame == "ee"
     np.testing.assert_allclose(back.visual.meshes[0].xyz_m, [0, 0, 0], atol=1e-12)
