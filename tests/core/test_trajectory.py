@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numpy.typing import NDArray
+from scipy.integrate import trapezoid
 from scipy.interpolate import PchipInterpolator
 
 from forbal_core.errors import TrajectoryError
@@ -75,7 +76,7 @@ def test_speed_law_is_a_trapezoid_with_area_T(time_law: TimeLaw, T: float, ta: f
     if ta > 0:
         assert sd[0] == 0.0 and sd[-1] == pytest.approx(0.0, abs=1e-12)  # starts and ends at rest
         assert np.abs(sdd).max() == pytest.approx(law.peak / ta)
-    assert np.trapezoid(sd, tau) == pytest.approx(T, rel=1e-9)
+    assert trapezoid(sd, tau) == pytest.approx(T, rel=1e-9)
     assert sd.max() == pytest.approx(law.peak)
     # s' and s'' are the derivatives of s (central differences; s'' jumps at the ramp ends).
     h = tau[1] - tau[0]
