@@ -7,8 +7,9 @@ robot's order: ``joint_names`` for joint values, ``pose_axes`` for poses (``GET 
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
+from fastapi import Path
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from forbal_core.programs import MAX_WAYPOINTS
@@ -19,6 +20,14 @@ JogSpace = Literal["joint", "cartesian"]
 CounterMassConfig = str | dict[str, float]
 
 _NAME = Field(min_length=1, max_length=500)
+
+#: Largest id SQLite stores (a signed 64-bit integer): a larger one cannot name anything.
+MAX_ID = 2**63 - 1
+#: A stored object's id in a body or query: 1..2^63-1, else 422.
+Id = Annotated[int, Field(ge=1, le=MAX_ID)]
+#: A stored object's id in a URL path: outside 1..2^63-1 it names nothing, answered 404 like
+#: any unknown id (``backend.errors``).
+PathId = Annotated[int, Path(ge=1, le=MAX_ID)]
 
 
 class _Request(BaseModel):
@@ -217,13 +226,13 @@ class RunParams(_Request):
 class RunRequest(RunParams):
     """Start a run of a stored program."""
 
-    program_id: int = Field(ge=1)
+    program_id: Id
 
 
 class PlanRequest(RunParams):
     """Plan without moving: a stored program (``program_id``) or an inline ``program``."""
 
-    program_id: int | None = Field(default=None, ge=1)
+    program_id: Id | None = None
     program: ProgramIn | None = None
     max_points: int = Field(default=500, ge=2, le=20_000, description="decimation of arrays")
 

@@ -21,7 +21,7 @@ from starlette.concurrency import run_in_threadpool
 
 from backend.errors import ConflictError, PayloadTooLarge
 from backend.routes import Services, Svc, require_operator
-from backend.schemas import ProgramIn, ProgramOut, Space, TeachRequest
+from backend.schemas import PathId, ProgramIn, ProgramOut, Space, TeachRequest
 from backend.store_programs import StoredProgram
 from forbal_core.errors import ProgramFormatError
 from forbal_core.programs import Format, Program, validate_program
@@ -236,7 +236,7 @@ async def upload_program(
 
 
 @router.get("/api/programs/{program_id}", response_model=ProgramOut)
-def get_program(program_id: int, svc: Svc) -> dict[str, Any]:
+def get_program(program_id: PathId, svc: Svc) -> dict[str, Any]:
     """One program."""
     return program_out(svc.store.get_program(program_id))
 
@@ -247,7 +247,7 @@ def get_program(program_id: int, svc: Svc) -> dict[str, Any]:
     dependencies=[Depends(require_operator)],
 )
 def replace_program(
-    program_id: int,
+    program_id: PathId,
     body: ProgramIn,
     svc: Svc,
     validate: Validate = True,
@@ -263,7 +263,7 @@ def replace_program(
 @router.delete(
     "/api/programs/{program_id}", status_code=204, dependencies=[Depends(require_operator)]
 )
-def delete_program(program_id: int, svc: Svc) -> Response:
+def delete_program(program_id: PathId, svc: Svc) -> Response:
     """Delete a program (its runs stay, with the program's name)."""
     svc.store.delete_program(program_id)
     return Response(status_code=204)
@@ -274,7 +274,7 @@ def delete_program(program_id: int, svc: Svc) -> Response:
     responses={200: {"content": {"text/csv": {}, "application/json": {}}}},
 )
 def download_program(
-    program_id: int,
+    program_id: PathId,
     svc: Svc,
     format: Annotated[Literal["csv", "json"], Query(description="file format")] = "json",
 ) -> Response:
@@ -300,7 +300,7 @@ def download_program(
     dependencies=[Depends(require_operator)],
 )
 def teach(
-    program_id: int,
+    program_id: PathId,
     body: TeachRequest,
     svc: Svc,
     validate: Validate = True,

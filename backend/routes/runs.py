@@ -22,7 +22,16 @@ from backend.routes import Services, Svc, require_control, require_operator
 from backend.routes.programs import program_from_body
 from backend.run_samples import RunSamples, sample_columns
 from backend.run_summary import compare_runs, summarize
-from backend.schemas import CompareOut, PlanOut, PlanRequest, RunOut, RunParams, RunRequest
+from backend.schemas import (
+    MAX_ID,
+    CompareOut,
+    PathId,
+    PlanOut,
+    PlanRequest,
+    RunOut,
+    RunParams,
+    RunRequest,
+)
 from backend.security import Lease
 from backend.store_runs import StoredRun
 from forbal_core.dynamics import inverse_dynamics
@@ -287,7 +296,7 @@ def start_run(
 @router.get("/api/runs", response_model=list[RunOut])
 def list_runs(
     svc: Svc,
-    program_id: Annotated[int | None, Query(ge=1)] = None,
+    program_id: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None,
     status: Annotated[RunStatus | None, Query()] = None,
     limit: Annotated[int | None, Query(ge=1, le=10_000)] = None,
 ) -> list[dict[str, Any]]:
@@ -298,8 +307,8 @@ def list_runs(
 
 @router.get("/api/runs/compare", response_model=CompareOut)
 def compare(
-    a: Annotated[int, Query(ge=1, description="run under test, e.g. balanced")],
-    b: Annotated[int, Query(ge=1, description="reference run, e.g. unbalanced")],
+    a: Annotated[int, Query(ge=1, le=MAX_ID, description="run under test, e.g. balanced")],
+    b: Annotated[int, Query(ge=1, le=MAX_ID, description="reference run, e.g. unbalanced")],
     svc: Svc,
 ) -> dict[str, Any]:
     """Percent reduction of every summary metric from run ``b`` to run ``a``:
@@ -322,13 +331,13 @@ def compare(
 
 
 @router.get("/api/runs/{run_id}", response_model=RunOut)
-def get_run(run_id: int, svc: Svc) -> dict[str, Any]:
+def get_run(run_id: PathId, svc: Svc) -> dict[str, Any]:
     """One run: status, parameters, summary (once ended) and live progress (while active)."""
     return run_out(svc, svc.store.get_run(run_id))
 
 
 @router.get("/api/runs/{run_id}/samples", responses={200: {"content": {"text/csv": {}}}})
-def run_samples(run_id: int, svc: Svc) -> StreamingResponse:
+def run_samples(run_id: PathId, svc: Svc) -> StreamingResponse:
     """The run's samples as CSV (header ``seq,t_s,q_q11_rad,...,Fz_N,...``), streamed."""
     chunks = svc.store.samples_csv(run_id)
     return StreamingResponse(
@@ -339,7 +348,7 @@ def run_samples(run_id: int, svc: Svc) -> StreamingResponse:
 
 
 @router.delete("/api/runs/{run_id}", status_code=204, dependencies=[Depends(require_operator)])
-def delete_run(run_id: int, svc: Svc) -> Response:
+def delete_run(run_id: PathId, svc: Svc) -> Response:
     """Delete an ended run and its samples (409 while it runs)."""
     svc.store.delete_run(run_id)
     return Response(status_code=204)
@@ -359,7 +368,7 @@ def _run_command(svc: Services, run_id: int, what: str) -> dict[str, Any]:
 @router.post(
     "/api/runs/{run_id}/pause", response_model=RunOut, dependencies=[Depends(require_control)]
 )
-def pause_run(run_id: int, svc: Svc) -> dict[str, Any]:
+def pause_run(run_id: PathId, svc: Svc) -> dict[str, Any]:
     """Decelerate along the path and hold (status ``paused``)."""
     return _run_command(svc, run_id, "pause")
 
@@ -367,7 +376,7 @@ def pause_run(run_id: int, svc: Svc) -> dict[str, Any]:
 @router.post(
     "/api/runs/{run_id}/resume", response_model=RunOut, dependencies=[Depends(require_control)]
 )
-def resume_run(run_id: int, svc: Svc) -> dict[str, Any]:
+def resume_run(run_id: PathId, svc: Svc) -> dict[str, Any]:
     """Continue a paused run from where it stopped."""
     return _run_command(svc, run_id, "resume")
 
@@ -375,6 +384,6 @@ def resume_run(run_id: int, svc: Svc) -> dict[str, Any]:
 @router.post(
     "/api/runs/{run_id}/stop", response_model=RunOut, dependencies=[Depends(require_control)]
 )
-def stop_run(run_id: int, svc: Svc) -> dict[str, Any]:
+def stop_run(run_id: PathId, svc: Svc) -> dict[str, Any]:
     """Decelerate and end the run as ``stopped``."""
     return _run_command(svc, run_id, "stop")
