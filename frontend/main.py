@@ -225,6 +225,8 @@ class ConsoleApp:
                 space=p.get("space"),
                 accel_time_s=p.get("accel_time_s"),
                 speed_scale=float(p.get("speed_scale") or 1.0),
+                time_law=p.get("time_law"),
+                end_tangents=p.get("end_tangents"),
             )
         except (BackendError, KeyError, TypeError, ValueError) as exc:
             log.info("no path for run %s: %s", rid, exc)

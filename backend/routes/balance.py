@@ -19,7 +19,7 @@ from backend.routes import Svc, require_operator
 from backend.schemas import Id
 from forbal_core.advisor import Payload, advise
 from forbal_core.errors import BalanceError
-from forbal_core.paper_trajectories import load_paper_trajectory, parse_paper_name
+from forbal_core.paper_trajectories import load_paper_trajectory, parse_paper_spec
 from forbal_core.programs import Program
 
 router = APIRouter(tags=["balance"])
@@ -77,7 +77,8 @@ def advise_payload(body: AdviseRequest, svc: Svc) -> dict[str, Any]:
     if body.program_id is not None:
         program = svc.store.get_program(body.program_id).program
     elif body.trajectory is not None:
-        program = load_paper_trajectory(*parse_paper_name(body.trajectory))
+        variant, number, reading = parse_paper_spec(body.trajectory)
+        program = load_paper_trajectory(variant, number, reading=reading)
     com = _triple(body.com_m, "com_m")
     assert com is not None
     payload = Payload(

@@ -15,7 +15,7 @@ import numpy as np
 
 from forbal_core.commands._common import add_json_option, format_table, print_json
 from forbal_core.dynamics import inverse_dynamics
-from forbal_core.paper_trajectories import load_paper_trajectory, parse_paper_name
+from forbal_core.paper_trajectories import load_paper_trajectory, parse_paper_spec
 from forbal_core.programs import Program, check_program, problem_location
 from forbal_core.programs_io import load_program
 from forbal_core.robot import Robot, load_robot
@@ -39,7 +39,8 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "source",
         metavar="FILE",
-        help="waypoint file (.csv or .json) or a paper trajectory, e.g. paper:forbal2:4",
+        help="waypoint file (.csv or .json) or a paper trajectory: paper:forbal2:4 (the "
+        "authors' script) or paper:forbal2:4:text (the paper's text)",
     )
     p.add_argument(
         "--robot",
@@ -87,8 +88,8 @@ def register(subparsers: Any) -> None:
 def load_source(source: str, robot: str | None) -> tuple[Program, Robot]:
     """The program named by ``source`` (a file or ``paper:<robot>:<n>``) and the robot to use."""
     if source.lower().startswith("paper:"):
-        variant, number = parse_paper_name(source)
-        program = load_paper_trajectory(variant, number)
+        variant, number, reading = parse_paper_spec(source)
+        program = load_paper_trajectory(variant, number, reading=reading)
     else:
         rob = load_robot(robot) if robot else None
         program = load_program(source, robot=rob)

@@ -1,5 +1,6 @@
 """The Program tab: new / open / save / delete, upload and download of waypoint files, the
-paper's trajectories as presets, and the plan's feasibility.
+paper's trajectories as presets (the authors' scripts, and the paper's text as a second
+reading), the program's time law and end tangents, and the plan's feasibility.
 
 An uploaded file goes to ``POST /api/programs/upload`` as it is; the backend parses, validates
 and stores it, or answers 422 naming the row, column and rule (``row 4, column x_mm: ...``),
@@ -12,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import viser
 
-from forbal_core.paper_trajectories import NUMBERS, paper_program
+from forbal_core.paper_trajectories import NUMBERS, Reading, paper_program
 from forbal_core.programs_io import write_program
 from frontend.client import BackendError
 from frontend.draft import ProgramDraft
@@ -22,6 +23,10 @@ if TYPE_CHECKING:
     from frontend.session import Session
 
 NO_PROGRAM = "(none)"
+#: Preset label suffix of the paper's text reading (the plain labels are the authors' scripts).
+TEXT_SUFFIX = "(paper text)"
+TIME_LAWS = ("extend", "keep-duration")
+END_TANGENTS = ("estimated", "zero")
 
 
 def program_label(p: dict[str, Any]) -> str:
@@ -43,14 +48,22 @@ class ProgramPanel:
         self.upload.on_upload(self._uploaded)
         self.error = gui.add_markdown("")
         with gui.add_folder("Paper trajectories"):
-            names = [
-                f"{session.robot.variant} trajectory {n}" for n in NUMBERS[session.robot.variant]
-            ]
-            self.preset = gui.add_dropdown("Preset", tuple(names), initial_value=names[-1])
+            v = session.robot.variant
+            names = [f"{v} trajectory {n}" for n in NUMBERS[v]]
+            names += [f"{v} trajectory {n} {TEXT_SUFFIX}" for n in NUMBERS[v]]
+            self.preset = gui.add_dropdown(
+                "Preset", tuple(names), initial_value=names[len(NUMBERS[v]) - 1]
+            )
             gui.add_button("Load preset").on_click(lambda _e: self.load_preset())
         with gui.add_folder("Edit"):
             self.name = gui.add_text("Name", initial_value="new program")
             self.space = gui.add_dropdown("Waypoint space", ("task", "joint"), initial_value="task")
+            self.time_law = gui.add_dropdown("Time law", TIME_LAWS, initial_value="extend")
+            self.end_tangents = gui.add_dropdown(
+                "End tangents", END_TANGENTS, initial_value="estimated"
+            )
+            self.time_law.on_update(lambda _e: self._timing_changed())
+            self.end_tangents.on_update(lambda _e: self._timing_changed())
             gui.add_button("New program").on_click(lambda _e: self.new())
             gui.add_button("Save", color="green").on_click(lambda _e: self.save_clicked())
             gui.add_button("Delete program", color="red").on_click(lambda _e: self.delete())
@@ -99,9 +112,23 @@ class ProgramPanel:
             name=str(self.name.value).strip() or "new program",
             space=self.space.value,  # type: ignore[arg-type]
             interpolation=self.space.value,  # type: ignore[arg-type]
+            time_law=self.time_law.value,  # type: ignore[arg-type]
+            end_tangents=self.end_tangents.value,  # type: ignore[arg-type]
             dirty=True,
         )
         self.s.open_draft(d)
+
+    def _timing_changed(self) -> None:
+        """The Time law / End tangents dropdowns: set them on the open draft and re-plan."""
+        d = self.s.draft
+        if d is None:
+            return
+        law, ends = str(self.time_law.value), str(self.end_tangents.value)
+        if (d.time_law or "extend", d.end_tangents or "estimated") == (law, ends):
+            return  # the dropdowns were only synced to the draft
+        d.time_law, d.end_tangents = law, ends  # type: ignore[assignment]
+        d.dirty = True
+        self.s.draft_changed()
 
     def save_clicked(self) -> None:
         """The Save button."""
@@ -143,8 +170,10 @@ class ProgramPanel:
 
     def load_preset(self) -> None:
         """Store (once) and open one of the paper's trajectories."""
-        n = int(str(self.preset.value).rsplit(" ", 1)[1])
-        program = paper_program(self.s.robot.variant, n)
+        label = str(self.preset.value)
+        n = int(label.split(" ")[2])
+        reading: Reading = "text" if label.endswith(TEXT_SUFFIX) else "authors"
+        program = paper_program(self.s.robot.variant, n, reading=reading)
         existing = next(
             (
                 pid
@@ -200,6 +229,12 @@ class ProgramPanel:
         if d is None:
             self.plan.content = ""
             return
+        for handle, value in (
+            (self.time_law, d.time_law or "extend"),
+            (self.end_tangents, d.end_tangents or "estimated"),
+        ):
+            if handle.value != value:
+                assign(handle, value)
         if sc.plan_error:
             self.plan.content = f"**Plan:** ✗ {sc.plan_error}"
             return
@@ -211,7 +246,8 @@ class ProgramPanel:
             t = r.trajectory
             self.plan.content = (
                 f"**Plan:** ✓ feasible · {t.duration_s:.2f} s · {t.n_samples} samples "
-                f"({t.space} space, t_a {t.accel_time_s:g} s)"
+                f"({t.space} space, {t.time_law}, t_a {t.accel_time_s:g} s, "
+                f"{t.end_tangents} end tangents)"
             )
             return
         lines = [f"- {p.where}: {p.message}" for p in r.problems[:6]]

@@ -1,10 +1,12 @@
 """The Run tab: run parameters, Start / Pause / Resume / Stop, progress, predicted torques.
 
 Parameters map one to one onto ``POST /api/runs`` (``space``, ``accel_time_s``, ``speed_scale``,
-``repetitions``, ``counter_masses``); on the simulated arm the counter-mass choice switches the
-simulated arm and the model before the run, on hardware only the model (the rings are mounted
-by hand). They also re-plan the path drawn in the scene. *Predict torques* asks the backend's
-planner (``POST /api/plan``) for the model joint torques and base moments along the plan.
+``repetitions``, ``counter_masses``; the acceleration time is the program's unless the box is
+unticked, so the authors' programs keep their own t_a and time law); on the simulated arm the
+counter-mass choice switches the simulated arm and the model before the run, on hardware only
+the model (the rings are mounted by hand). They also re-plan the path drawn in the scene.
+*Predict torques* asks the backend's planner (``POST /api/plan``) for the model joint torques
+and base moments along the plan.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ class RunPanel:
         self.space = gui.add_dropdown(
             "Interpolation", ("program's", "task", "joint"), initial_value="program's"
         )
+        self.own_accel = gui.add_checkbox("Program's acceleration time", initial_value=True)
         self.accel = gui.add_number(
             "Acceleration time (s)", initial_value=0.5, min=0.0, max=10.0, step=0.05
         )
@@ -42,7 +45,7 @@ class RunPanel:
         self.cm = gui.add_dropdown(
             "Counter masses (simulation)", CM_CHOICES, initial_value="keep current"
         )
-        for h in (self.space, self.accel, self.speed):
+        for h in (self.space, self.own_accel, self.accel, self.speed):
             h.on_update(lambda _e: self.apply_options())
         self.start = gui.add_button("Start run", color="green")
         self.start.on_click(lambda _e: self.start_run())
@@ -85,7 +88,7 @@ class RunPanel:
         space = None if self.space.value == "program's" else self.space.value
         return {
             "space": space,
-            "accel_time_s": float(self.accel.value),
+            "accel_time_s": None if self.own_accel.value else float(self.accel.value),
             "speed_scale": float(self.speed.value),
             "repetitions": int(self.reps.value),
             "counter_masses": self.counter_masses(),

@@ -67,7 +67,12 @@ def test_upload_each_paper_trajectory(servers: dict[str, LiveServer], path: Path
     # The stored program plans feasibly with the paper's settings.
     plan = srv.client().post("/api/plan", json={"program_id": p["id"]}).json()
     assert plan["feasible"], plan["problems"]
-    assert plan["params"]["accel_time_s"] == 0.5 and plan["params"]["dt_s"] == 0.01
+    assert (
+        plan["params"]["accel_time_s"] == expected.accel_time_s and plan["params"]["dt_s"] == 0.01
+    )
+    assert (
+        plan["params"]["time_law"] == "keep-duration" and plan["duration_s"] == expected.duration_s
+    )
 
 
 @pytest.mark.parametrize("case", MANIFEST["good"], ids=lambda c: c["file"])

@@ -306,13 +306,16 @@ def test_sensor_offset_keeps_the_weight_and_zeroes_the_rest() -> None:
     assert off[3] == pytest.approx(-0.18, abs=0.01)  # mostly the counter masses at y = 43 mm
 
 
-def test_rigid_model_of_trajectory_4_matches_the_brief() -> None:
-    # Issue 6: "rigid inverse dynamics of trajectory 4: mean |My| 0.41 -> 0.007 N*m".
+@pytest.mark.parametrize(("paper", "unbalanced"), [("forbal2:4:text", 0.41), ("forbal2:4", 0.48)])
+def test_rigid_model_of_trajectory_4_matches_the_brief(paper: str, unbalanced: float) -> None:
+    # Issue 6: "rigid inverse dynamics of trajectory 4: mean |My| 0.41 -> 0.007 N*m" (the paper's
+    # text: circle centred (0.25, 0.22)). The authors' circle (centred (0.30, 0.22), further out)
+    # gives 0.48 unbalanced; balanced stays near 0.007.
     plan = plan_experiment(
         parse_experiment(
             {
                 "name": "t4",
-                "programs": [{"paper": "forbal2:4"}],
+                "programs": [{"paper": paper}],
                 "repetitions": 1,
                 "configurations": [{"kind": "unbalanced"}, {"kind": "theoretical"}],
                 "sensor_zero": {"reference": "none"},
@@ -322,7 +325,7 @@ def test_rigid_model_of_trajectory_4_matches_the_brief() -> None:
     p = plan.programs[0]
     mu = run_metrics(rigid_record(p, p.counter_masses_kg["unbalanced"]))
     mb = run_metrics(rigid_record(p, p.counter_masses_kg["theoretical"]))
-    assert mu["wrench"]["My"]["mean_abs"] == pytest.approx(0.41, abs=0.01)
+    assert mu["wrench"]["My"]["mean_abs"] == pytest.approx(unbalanced, abs=0.01)
     assert mb["wrench"]["My"]["mean_abs"] == pytest.approx(0.007, abs=0.001)
 
 

@@ -16,11 +16,14 @@ from forbal_core import errors
 from forbal_core.cli import main
 from forbal_core.errors import ProgramFormatError
 from forbal_core.paper_trajectories import (
+    AUTHORS_FILES,
     DATA_DIR,
+    all_paper_programs,
     load_paper_trajectory,
     paper_program,
     paper_programs,
     parse_paper_name,
+    parse_paper_spec,
     shipped_formats,
 )
 from forbal_core.programs import MAX_WAYPOINTS, Format, Program, validate_program
@@ -126,7 +129,7 @@ def _random_program(seed: int, robot: str, space: str) -> Program:
 
 
 def _programs() -> list[Program]:
-    out = paper_programs()
+    out = all_paper_programs()
     out += [load_program(CORPUS / c["file"]) for c in MANIFEST["good"]]
     out += [
         _random_program(s, r, sp)
@@ -305,40 +308,97 @@ def test_a_free_comment_before_the_header_is_ignored() -> None:
 def test_shipped_files_equal_the_generator() -> None:
     folder = resources.files("forbal_core").joinpath(DATA_DIR)
     expected = set()
-    for program in paper_programs():
+    for program in all_paper_programs():
+        variant, number, reading = parse_paper_spec(program.name)
         for fmt in shipped_formats(program):
             name = f"{program.name}.{fmt}"
             expected.add(name)
             assert folder.joinpath(name).read_text("utf-8") == write_program(program, fmt), name
-        variant, number = parse_paper_name(program.name)
-        assert load_paper_trajectory(variant, number) == program
-        if "csv" in shipped_formats(program):
-            csv = load_paper_trajectory(variant, number, fmt="csv")
-            assert (csv.t_s, csv.values, csv.accel_time_s) == (
-                program.t_s,
-                program.values,
-                program.accel_time_s,
+            loaded = load_paper_trajectory(variant, number, fmt=fmt, reading=reading)
+            assert loaded == (
+                program if fmt == "json" else dataclasses.replace(program, description="")
             )
     assert {p.name for p in folder.iterdir()} == expected
-    assert len(paper_programs()) == 7
+    assert len(paper_programs()) == len(paper_programs("text")) == 7
 
 
-def test_paper_readings() -> None:
-    t1 = paper_program("forbal2", 1)
+AUTHORS = Path(__file__).parent.parent.parent / "forbal_core" / "data" / "authors"
+
+
+def _turn(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+    """z of (b - a) x (c - b) in the x-z plane: > 0 turning counter-clockwise."""
+    u, v = b - a, c - b
+    return float(u[0] * v[1] - u[1] * v[0])
+
+
+def test_authors_programs_are_their_scripts_with_their_timing() -> None:
+    """Waypoints verbatim from the authors' CSVs; the shapes their scripts describe."""
+    for (variant, number), file in AUTHORS_FILES.items():
+        p = paper_program(variant, number)
+        raw = load_program(AUTHORS / file, robot=variant)
+        assert (p.t_s, p.values) == (raw.t_s, raw.values), file
+        assert (p.time_law, p.end_tangents) == ("keep-duration", "zero")
+        joint = (variant, number) == ("forbal2", 2)
+        assert p.interpolation == ("joint" if joint else "task")
+        assert p.accel_time_s == (0.0 if joint else {"forbal2": 0.5, "forbal5": 0.25}[variant])
+    diamond = ((0.22, 0.22), (0.32, 0.32), (0.42, 0.22), (0.32, 0.12), (0.22, 0.22))
+    assert paper_program("forbal2", 1).values == diamond
+    assert paper_program("forbal2", 2).values == diamond
+    eight = np.array(paper_program("forbal2", 3).values)
+    up, down = eight[:9], eight[8:]  # two ellipses, half-axes 0.05 (x) and 0.025 (z)
+    np.testing.assert_allclose(
+        ((up[:, 0] - 0.26) / 0.05) ** 2 + ((up[:, 1] - 0.225) / 0.025) ** 2, 1
+    )
+    np.testing.assert_allclose(
+        ((down[:, 0] - 0.26) / 0.05) ** 2 + ((down[:, 1] - 0.175) / 0.025) ** 2, 1
+    )
+    assert _turn(*up[:3]) > 0 > _turn(*down[:3])
+    circle = np.array(paper_program("forbal2", 4).values)
+    assert circle.shape == (41, 2) and tuple(circle[0]) == (0.25, 0.22)
+    np.testing.assert_allclose(np.hypot(*(circle - (0.30, 0.22)).T), 0.05, atol=1e-9)
+    assert _turn(*circle[:3]) > 0  # counter-clockwise in x-z
+    f5 = [np.array(paper_program("forbal5", n).values) for n in (1, 2, 3)]
+    np.testing.assert_array_equal(f5[0][:, [0, 2]], diamond)
+    assert np.all(f5[0][:, [1, 3, 4]] == 0.0)
+    np.testing.assert_array_equal(f5[1][:, [0, 2]], circle)
+    assert np.all(f5[1][:, 4] == -1.570796) and np.all(f5[1][:, [1, 3]] == 0.0)
+    assert np.all(f5[2][:, 0] == 0.3) and tuple(f5[2][0, :3]) == (0.3, 0.0, 0.25)
+    np.testing.assert_allclose(np.hypot(f5[2][:, 1], f5[2][:, 2] - 0.30), 0.05, atol=1e-9)
+    assert f5[2][1, 1] > 0 and np.all(f5[2][:, 3:] == 0.0)  # from the bottom towards +y
+
+
+@pytest.mark.parametrize(
+    ("variant", "ta", "passes"),
+    [("forbal2", 0.5, [0, 1.125, 2, 2.875, 4]), ("forbal5", 0.25, [0, 1.0625, 2, 2.9375, 4])],
+)
+def test_authors_diamond_passes_and_samples(variant: str, ta: float, passes: list[float]) -> None:
+    traj = validate_program(paper_program(variant, 1), ROBOTS[variant])
+    assert traj.accel_time_s == ta and traj.n_samples == 402 and traj.duration_s == 4.0
+    np.testing.assert_allclose(traj.waypoint_times_s, passes, atol=1e-12)
+    joint = validate_program(paper_program("forbal2", 2), ROBOTS["forbal2"])  # no speed law
+    np.testing.assert_allclose(joint.waypoint_times_s, [0, 1, 2, 3, 4], atol=1e-12)
+    assert joint.space == "joint" and np.all(joint.qd[[0, -1]] == 0.0)
+
+
+def test_text_readings() -> None:
+    t1 = paper_program("forbal2", 1, reading="text")
+    assert t1.name == "forbal2_traj1_text"
     assert t1.values == ((0.22, 0.22), (0.32, 0.32), (0.42, 0.32), (0.32, 0.22), (0.22, 0.22))
     assert t1.t_s == (0.0, 1.0, 2.0, 3.0, 4.0)
-    assert paper_program("forbal2", 2).interpolation == "joint"
-    eight = np.array(paper_program("forbal2", 3).values)
-    assert eight.shape == (17, 2) and paper_program("forbal2", 3).t_s[-1] == 4.0
+    for p in paper_programs("text"):
+        assert (p.time_law, p.end_tangents, p.accel_time_s) == ("keep-duration", "zero", 0.5)
+    assert paper_program("forbal2", 2, reading="text").interpolation == "joint"
+    eight = np.array(paper_program("forbal2", 3, reading="text").values)
+    assert eight.shape == (17, 2) and paper_program("forbal2", 3, reading="text").t_s[-1] == 4.0
     r1 = np.hypot(*(eight[:9] - (0.235, 0.225)).T)
     r2 = np.hypot(*(eight[8:] - (0.285, 0.175)).T)
     np.testing.assert_allclose(r1, 0.025 * math.sqrt(2), atol=1e-9)
     np.testing.assert_allclose(r2, 0.025 * math.sqrt(2), atol=1e-9)
     np.testing.assert_allclose(eight[[0, 8, 16]], [[0.26, 0.2]] * 3, atol=1e-12)
-    circle = np.array(paper_program("forbal2", 4).values)
+    circle = np.array(paper_program("forbal2", 4, reading="text").values)
     assert circle.shape == (41, 2) and tuple(circle[0]) == (0.3, 0.22)
     np.testing.assert_allclose(np.hypot(*(circle - (0.25, 0.22)).T), 0.05, atol=1e-9)
-    f5 = [np.array(paper_program("forbal5", n).values) for n in (1, 2, 3)]
+    f5 = [np.array(paper_program("forbal5", n, reading="text").values) for n in (1, 2, 3)]
     np.testing.assert_array_equal(f5[0][:, [0, 2]], np.array(t1.values))
     assert np.all(f5[0][:, [1, 3, 4]] == 0.0)
     np.testing.assert_array_equal(f5[1][:, [0, 2]], circle)
@@ -350,9 +410,14 @@ def test_paper_readings() -> None:
 @pytest.mark.parametrize(
     ("spec", "ok"),
     [
-        ("paper:forbal2:4", ("forbal2", 4)),
-        ("forbal5:3", ("forbal5", 3)),
-        ("forbal2_traj1", ("forbal2", 1)),
+        ("paper:forbal2:4", ("forbal2", 4, "authors")),
+        ("forbal5:3", ("forbal5", 3, "authors")),
+        ("forbal2_traj1", ("forbal2", 1, "authors")),
+        ("paper:forbal2:3:text", ("forbal2", 3, "text")),
+        ("forbal5_traj2_text", ("forbal5", 2, "text")),
+        ("forbal2:1:authors", ("forbal2", 1, "authors")),
+        ("paper:forbal2:3:draft", None),
+        ("forbal2_traj3_x", None),
         ("paper:forbal2:5", None),
         ("paper:forbal5:4", None),
         ("paper:forbal3:1", None),
@@ -360,23 +425,30 @@ def test_paper_readings() -> None:
         ("nonsense", None),
     ],
 )
-def test_paper_names(spec: str, ok: tuple[str, int] | None) -> None:
+def test_paper_names(spec: str, ok: tuple[str, int, str] | None) -> None:
     if ok is None:
         with pytest.raises(ProgramFormatError):
-            parse_paper_name(spec)
+            parse_paper_spec(spec)
     else:
-        assert parse_paper_name(spec) == ok
-    with pytest.raises(ProgramFormatError, match="not a plain table"):
-        load_paper_trajectory("forbal2", 2, fmt="csv")
+        assert parse_paper_spec(spec) == ok
+        if ok[2] == "authors":
+            assert parse_paper_name(spec) == ok[:2]
+        else:
+            with pytest.raises(ProgramFormatError, match="only the authors' reading"):
+                parse_paper_name(spec)
+    with pytest.raises(ProgramFormatError, match="reading 'draft'"):
+        load_paper_trajectory("forbal2", 2, reading="draft")  # type: ignore[arg-type]
 
 
 # ---------------------------------------------------------------------------- forbal plan
 def test_plan_command_json_summary_with_dynamics(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["plan", "paper:forbal2:4", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["feasible"] and s["samples"] == 851 and s["duration_s"] == pytest.approx(8.5)
+    # The authors' circle: keep-duration, t_a 0.5 s; plateau 8/7.5, so 0.2 s -> sqrt(0.1875).
+    assert s["feasible"] and s["samples"] == 802 and s["duration_s"] == pytest.approx(8.0)
+    assert (s["time_law"], s["end_tangents"]) == ("keep-duration", "zero")
     assert [w["shifted_t_s"] for w in s["waypoint_times"]][:3] == pytest.approx(
-        [0.0, 0.4472136, 0.65]
+        [0.0, math.sqrt(0.1875), 0.625]
     )
     for j in s["joints"]:
         assert 0 < j["max_abs_qd_rad_s"] < j["velocity_limit_rad_s"] == 7.0

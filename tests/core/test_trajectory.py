@@ -10,7 +10,8 @@ from scipy.interpolate import PchipInterpolator
 
 from forbal_core.errors import TrajectoryError
 from forbal_core.kinematics import Reason, fk, reachability
-from forbal_core.paper_trajectories import NUMBERS, paper_program
+from forbal_core.paper_trajectories import NUMBERS, Reading, paper_program
+from forbal_core.programs import check_program
 from forbal_core.robot import load_robot
 from forbal_core.trajectory import (
     MAX_SAMPLES,
@@ -362,17 +363,17 @@ def test_long_program_grows_linearly_in_samples() -> None:
     assert np.isfinite(traj.qdd).all()
 
 
+@pytest.mark.parametrize("reading", ["authors", "text"])
 @pytest.mark.parametrize(("variant", "number"), [(v, n) for v, ns in NUMBERS.items() for n in ns])
-def test_paper_trajectories_are_feasible(variant: str, number: int) -> None:
+def test_paper_trajectories_are_feasible(variant: str, number: int, reading: Reading) -> None:
     robot = ROBOT2 if variant == "forbal2" else ROBOT5
-    prog = paper_program(variant, number)
-    result = check(
-        robot, prog.waypoints, space=prog.interpolation_space, accel_time_s=0.5, **AUTHORS
-    )
+    prog = paper_program(variant, number, reading=reading)
+    result = check_program(prog, robot)
     assert result.feasible, [p.message for p in result.problems]
     traj = result.trajectory
     assert traj is not None
-    assert traj.duration_s == pytest.approx(prog.duration_s)
+    assert traj.duration_s == pytest.approx(prog.duration_s)  # keep-duration
+    assert traj.n_samples == round(prog.duration_s / 0.01) + 2
     assert np.abs(traj.qd).max() < robot.velocity_limit_rad_s
 
 
