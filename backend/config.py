@@ -163,7 +163,7 @@ class Settings(BaseModel):
     counter_masses: str | None = None
     estop_torque_off: bool = False
     jog_timeout_s: float = Field(default=0.25, gt=0.0, le=5.0)
-    ws_default_rate_hz: float = Field(default=50.0, gt=0.0, le=1000.0)
+    ws_default_rate_hz: float = Field(default=50.0, ge=1.0, le=200.0)
     allowed_hosts: tuple[str, ...] = ()
     allowed_origins: tuple[str, ...] = ()
     trusted_proxies: tuple[str, ...] = ()
