@@ -79,13 +79,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--baud",
         type=int,
-        default=1_000_000,
-        help=f"bus rate, one of {', '.join(str(b) for b in EMULATED_BAUDS)} (default "
-        "1000000); every servo starts at it. A pty ignores the host's baud setting: only "
-        f"--wire-timing uses this rate. dynamixel-sdk cannot set {refused} "
-        "(PortHandler.setBaudRate returns False, getCFlagBaud lacks it): the SDK cannot use it "
-        "on a real U2D2 and the Dynamixel driver refuses it, though on the pty an SDK port left "
-        "at another rate still talks to the emulator",
+        default=None,
+        help=f"bus rate, one of {', '.join(str(b) for b in EMULATED_BAUDS)} (default: the "
+        "robot file's [bus] baud); every servo starts at it. As on a wire, a servo answers "
+        "only when the host's side of the pty is set to the servo's own Baud Rate (a servo "
+        "moved to another rate, e.g. by forbal servos, answers there), and --wire-timing uses "
+        f"the host's rate. dynamixel-sdk cannot set {refused} (PortHandler.setBaudRate returns "
+        "False, getCFlagBaud lacks it): the SDK cannot use it and the Dynamixel driver "
+        "refuses it",
     )
     parser.add_argument(
         "--wire-timing",
@@ -134,15 +135,17 @@ def run(args: argparse.Namespace) -> int:
         RobotConfigError: ``--counter-masses`` is not a set of the robot file.
     """
     robot = load_robot(args.robot)
+    baud = robot.bus.baud if args.baud is None else args.baud
     # Checked before the emulator starts: a bad value would otherwise surface only after the
     # physics process has spawned (about 1 s), as that process's error.
-    check_options(robot, baud=args.baud, faults=args.faults, counter_masses=args.counter_masses)
+    check_options(robot, baud=baud, faults=args.faults, counter_masses=args.counter_masses)
     if args.ft_link:
         check_ft_options(args, "ft-")
     emu = BusEmulator(
         robot,
         link_path=args.link,
-        baud=args.baud,
+        baud=baud,
+        follow_host_baud=True,
         wire_timing=args.wire_timing,
         poll=args.poll,
         faults=args.faults,
@@ -169,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     ids = ", ".join(f"{j}={robot.servo(j).id}" for j in robot.joint_names)
     print(
         f"forbal emulate: {robot.name} servos ({ids}) on {emu.port_path} -> "
-        f"{emu.slave_path}, {args.baud} baud"
+        f"{emu.slave_path}, {baud} baud"
         + (", wire timing" if args.wire_timing else "")
         + (", polling" if args.poll else "")
         + (f", faults {args.faults!r}" if args.faults else ""),

@@ -571,6 +571,9 @@ def test_forbal_emulate_command(tmp_path: Path) -> None:
         port = PortHandler(str(link))
         assert port.openPort()
         ph = PacketHandler(2.0)
+        assert port.setBaudRate(57600)  # not the servos' rate: as on a wire, nobody answers
+        assert ph.broadcastPing(port) == ({}, COMM_RX_TIMEOUT)
+        assert port.setBaudRate(load_robot("forbal2").bus.baud)  # the robot file's rate
         found, result = ph.broadcastPing(port)
         assert result == COMM_SUCCESS and sorted(found) == [1, 2]
         port.closePort()
