@@ -105,7 +105,7 @@ def build_driver(robot: Robot, settings: Settings) -> Driver:
     else:
         options = {
             "port": settings.serial_port,
-            "baud": settings.baud,
+            "baud": settings.baud,  # None: the robot file's [bus] baud
             "watchdog_ms": settings.bus_watchdog_ms,
         }
     return make_driver(robot, settings.driver, **options)
@@ -120,10 +120,15 @@ def start_services(settings: Settings, robot: Robot) -> Services:
         store.close()
         raise
     driver = build_driver(robot, settings)
+    # A rate the bus cannot carry would overrun every cycle (and stretch every run): run at
+    # what it carries and say so (115200 baud caps Forbal-5 near 57 Hz).
+    rate_hz, rate_note = driver.carried_rate(settings.rate_hz)
+    if rate_note is not None:
+        log.warning("%s", rate_note)
     controller = Controller(
         robot,
         driver,
-        rate_hz=settings.rate_hz,
+        rate_hz=rate_hz,
         recorder=recorder,
         estop_torque_off=settings.estop_torque_off,
         counter_masses=settings.counter_masses,
@@ -134,7 +139,7 @@ def start_services(settings: Settings, robot: Robot) -> Services:
         "forbal backend: %s on %s driver, loop %g Hz, data %s, mode %s",
         robot.name,
         settings.driver,
-        settings.rate_hz,
+        rate_hz,
         store.path,
         controller.snapshot().mode,
     )
@@ -146,7 +151,7 @@ def start_services(settings: Settings, robot: Robot) -> Services:
         store=store,
         recorder=recorder,
         access=Access(settings),
-        hub=Hub(controller, default_rate_hz=min(settings.ws_default_rate_hz, settings.rate_hz)),
+        hub=Hub(controller, default_rate_hz=min(settings.ws_default_rate_hz, rate_hz)),
         counter_masses=settings.counter_masses,
     )
 

@@ -35,7 +35,7 @@ def driver_out(svc: Services) -> dict[str, Any]:
         "port": settings.serial_port,
         "device": None,
         "is_pty": None,
-        "baud": settings.baud if settings.driver == "dynamixel" else None,
+        "baud": (settings.baud or svc.robot.bus.baud) if settings.driver == "dynamixel" else None,
         "latency_timer_ms": None,
         "latency_timer_found_ms": None,
         "sdk_latency_ms": None,

@@ -334,6 +334,12 @@ class Driver(abc.ABC):
         """Reboot one servo (or all if None) to clear latched hardware errors; torque is off
         afterwards."""
 
+    def carried_rate(self, requested_hz: float) -> tuple[float, str | None]:
+        """The loop rate this driver's link carries, for a requested one: ``(rate_hz,
+        message)``, the message saying why a lower rate was chosen (None: kept). A driver
+        without a bus limit keeps every rate."""
+        return float(requested_hz), None
+
     # -- helpers for implementations
     def _joint_index(self, joint: str) -> int:
         """Index of ``joint`` in ``robot.joint_names``; raises :class:`DriverError` if unknown."""

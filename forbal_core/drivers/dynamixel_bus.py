@@ -21,6 +21,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TypeVar
 
 import dynamixel_sdk as sdk
@@ -28,7 +29,7 @@ import dynamixel_sdk.port_handler as sdk_port_handler
 import serial
 
 from forbal_core.drivers.base import CommError, PortGoneError
-from forbal_core.drivers.dynamixel_latency import PortInfo, configure_latency
+from forbal_core.drivers.dynamixel_latency import SYSFS_USB_SERIAL, PortInfo, configure_latency
 from forbal_core.drivers.dynamixel_packets import (
     AttemptFailedError,
     Reply,
@@ -94,6 +95,7 @@ class DxlBus:
             polling); see :class:`~.dynamixel_port.TimedPortHandler`.
         rx_spin_s: Poll from this long before to this long after the expected end of a Sync
             Read reply instead of sleeping, s (0 = always sleep until bytes come).
+        sysfs: Root of the usb-serial sysfs tree (where the latency timer is looked up).
 
     Attributes:
         stats: Transfer counters.
@@ -103,13 +105,14 @@ class DxlBus:
     def __init__(
         self,
         port: str,
-        baud: int = 1_000_000,
+        baud: int,
         *,
         retries: int = 2,
         latency_margin_ms: int | None = None,
         set_latency_timer: bool = True,
         rx_wait_s: float = RX_WAIT_S,
         rx_spin_s: float = RX_SPIN_S,
+        sysfs: Path = SYSFS_USB_SERIAL,
     ) -> None:
         if retries < 0:
             raise DriverError(f"retries = {retries} must be >= 0", value=retries, allowed=">= 0")
@@ -123,6 +126,7 @@ class DxlBus:
         self.set_latency_timer = set_latency_timer
         self.rx_wait_s = float(rx_wait_s)
         self.rx_spin_s = float(rx_spin_s)
+        self.sysfs = Path(sysfs)
         self.stats = BusStats()
         self.info: PortInfo | None = None
         self._handler: Any = None
@@ -145,7 +149,10 @@ class DxlBus:
                 where="baud",
             )
         info = configure_latency(
-            self.port, set_timer=self.set_latency_timer, margin_ms=self.latency_margin_ms
+            self.port,
+            set_timer=self.set_latency_timer,
+            margin_ms=self.latency_margin_ms,
+            sysfs=self.sysfs,
         )
         handler = TimedPortHandler(info.device, rx_wait_s=self.rx_wait_s, spin_s=self.rx_spin_s)
         try:
@@ -166,6 +173,7 @@ class DxlBus:
                 set_timer=self.set_latency_timer,
                 margin_ms=self.latency_margin_ms,
                 serial_port=handler.ser,
+                sysfs=self.sysfs,
             )
         self._handler = handler
         self._ph = sdk.PacketHandler(2.0)
