@@ -24,6 +24,7 @@ COMMANDS = (
     "advise",
     "emulate",
     "robot",
+    "servos",
 )
 
 #: Every command name -> the module that registers it. The application commands live in the
