@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from forbal_core.drivers.dynamixel_latency import NO_TIMER_MARGIN_MS
+from forbal_core.drivers.dynamixel_timing import carried_rate, cycle_budget
 from forbal_core.drivers.emulator import BusEmulator
 from forbal_core.robot import load_robot
 from tests.backend.conftest import LiveServer
@@ -108,7 +109,7 @@ def test_reset_reconnect_brings_the_notes(
 def test_a_slow_bus_gets_a_loop_rate_it_carries(
     server_factory: Callable[..., LiveServer], tmp_path: Path
 ) -> None:
-    # Forbal-5 at the authors' 115200 baud: 100 Hz would overrun every cycle (~58 Hz at most)
+    # Forbal-5 at the authors' 115200 baud: 100 Hz would overrun every cycle
     link = tmp_path / "slow-bus"
     emu = BusEmulator(
         load_robot("forbal5"),
@@ -124,7 +125,10 @@ def test_a_slow_bus_gets_a_loop_rate_it_carries(
             "--baud", "115200", "--rate", "100", "--bus-watchdog-ms", "1000",
         )  # fmt: skip
         health = srv.client().get("/api/health").json()
-        assert health["loop"]["rate_target_hz"] == 50.0, health
+        # the budget of 5 servos at 115200 on a pty (no USB latency): ~62 Hz at most, so 55 Hz
+        expected, _ = carried_rate(100.0, cycle_budget(5, 115_200, latency_ms=0.0))
+        assert expected == 55.0
+        assert health["loop"]["rate_target_hz"] == expected, health
         body = srv.client().get("/api/driver").json()
         assert body["connected"] is True and body["baud"] == 115_200
     finally:

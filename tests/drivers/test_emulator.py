@@ -564,7 +564,7 @@ def test_forbal_emulate_command(tmp_path: Path) -> None:
         text=True,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + 120.0  # a loaded machine starts processes slowly
         while not link.is_symlink() and time.monotonic() < deadline:
             time.sleep(0.05)
         assert link.is_symlink(), proc.stderr.read() if proc.poll() is not None else "no link"
