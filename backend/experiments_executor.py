@@ -15,12 +15,14 @@ configuration until the operator has mounted the masses.
 from __future__ import annotations
 
 import contextlib
+import logging
 import time
 from typing import TYPE_CHECKING, Any
 
 from backend.controller import ControllerStateError, Mode
 from backend.experiments_io import record_of
 from backend.experiments_job import ExperimentCancelledError, ExperimentJob, ExperimentRunError
+from backend.run_summary import timing_warning
 from backend.store_runs import TERMINAL_STATUSES
 from forbal_core.errors import ForbalError
 from forbal_core.experiments import RunRequest
@@ -29,6 +31,8 @@ from forbal_core.programs import DEFAULT_ACCEL_TIME_S, Program
 
 if TYPE_CHECKING:
     from backend.routes import Services
+
+log = logging.getLogger(__name__)
 
 #: Poll period while waiting for a run, s.
 POLL_S = 0.05
@@ -247,7 +251,11 @@ class BackendRunExecutor:
         }
         record = record_of(svc.store.samples(run_id), meta)
         m = run_metrics(record)
+        warning = timing_warning(run_id, run.summary)
+        if warning:
+            log.warning("experiment %d: %s", job.id, warning)
         with job.lock:
+            job.runs[req.index]["timing_warning"] = warning
             job.runs[req.index]["metrics"] = {
                 "My_mean_abs_N_m": m["wrench"]["My"]["mean_abs"],
                 "My_max_abs_N_m": m["wrench"]["My"]["max_abs"],

@@ -281,6 +281,7 @@ class CompareOut(_Response):
     a: RunOut
     b: RunOut
     reduction_percent: dict[str, Any]
+    timing_warnings: list[str] = []
 
 
 # ----------------------------------------------------------------------------- info
@@ -298,6 +299,11 @@ class HealthOut(_Response):
     faults: list[dict[str, Any]]
     settings: dict[str, Any]
     recorder: dict[str, Any]
+    controller: dict[str, Any] = Field(
+        default_factory=dict,
+        description="the control process: alive, pid, adopted, restarts, exit, state_age_s, "
+        "stalled",
+    )
     stream_clients: list[dict[str, Any]] = Field(
         description="per /ws/state client: id, rate_hz, sent, skipped (latest value wins), last_seq"
     )
@@ -353,6 +359,12 @@ class DriverOut(_Response):
     fast_sync_read: bool | None
     watchdog_ms: int | None = Field(description="Bus Watchdog while torque is on (0: off)")
     servos: list[DriverServoOut]
+    realtime: dict[str, Any] | None = Field(
+        default=None,
+        description="scheduling the control loop thread got from the OS: policy "
+        "(SCHED_FIFO, nice or SCHED_OTHER), priority, nice, error (why it was refused)",
+    )
+    control_pid: int | None = Field(default=None, description="pid of the control process")
     notes: list[str] = Field(
         description="what the operator should know from the last connect (latency timer with "
         "its fix, rewritten EEPROM items, clamped gains, Fast Sync Read decision)"

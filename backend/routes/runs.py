@@ -21,7 +21,7 @@ from backend.errors import ConflictError
 from backend.routes import Services, Svc, require_control, require_operator
 from backend.routes.programs import program_from_body
 from backend.run_samples import RunSamples, sample_columns
-from backend.run_summary import compare_runs, summarize
+from backend.run_summary import compare_runs, summarize, timing_warning
 from backend.schemas import (
     MAX_ID,
     CompareOut,
@@ -49,7 +49,7 @@ router = APIRouter(tags=["runs"])
 RunStatus = Literal["planned", "running", "paused", "completed", "stopped", "aborted", "failed"]
 
 #: Summary keys that a plan cannot have (no measurement): left out of plan summaries.
-_MEASURED_PREFIXES = ("tau_meas_", "tracking_", "task_error_")
+_MEASURED_PREFIXES = ("tau_meas_", "tracking_", "task_error_", "timing")
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -310,9 +310,16 @@ def compare(
     a: Annotated[int, Query(ge=1, le=MAX_ID, description="run under test, e.g. balanced")],
     b: Annotated[int, Query(ge=1, le=MAX_ID, description="reference run, e.g. unbalanced")],
     svc: Svc,
+    strict: Annotated[
+        bool, Query(description="refuse (409) when either run's loop timing degraded")
+    ] = False,
 ) -> dict[str, Any]:
     """Percent reduction of every summary metric from run ``b`` to run ``a``:
-    ``(b - a) / b * 100`` (positive: ``a`` is lower), as the paper reports balancing gains."""
+    ``(b - a) / b * 100`` (positive: ``a`` is lower), as the paper reports balancing gains.
+
+    ``timing_warnings`` names a run whose control loop missed cycles or woke late past the
+    thresholds (``summary.timing``): its torques are not those of the plan, so the comparison
+    is suspect; with ``strict=true`` such a comparison is refused (409)."""
     ra, rb = svc.store.get_run(a), svc.store.get_run(b)
     for r in (ra, rb):
         if r.summary is None:
@@ -323,10 +330,14 @@ def compare(
                 where=f"run {r.id}",
             )
     assert ra.summary is not None and rb.summary is not None
+    warnings = [w for w in (timing_warning(r.id, r.summary) for r in (ra, rb)) if w]
+    if strict and warnings:
+        raise ConflictError("; ".join(warnings), value=[r.id for r in (ra, rb)], where="timing")
     return {
         "a": run_out(svc, ra),
         "b": run_out(svc, rb),
         "reduction_percent": compare_runs(ra.summary, rb.summary),
+        "timing_warnings": warnings,
     }
 
 

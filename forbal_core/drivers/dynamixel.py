@@ -165,6 +165,8 @@ class DynamixelDriver(Driver):
         self._servos: tuple[Servo, ...] = tuple(robot.servo(j) for j in robot.joint_names)
         self._ids = [s.id for s in self._servos]
         self._tables = tuple(setup.table_of(s) for s in self._servos)
+        # Each servo's Shutdown register (read at connect): which errors switch torque off.
+        self._shutdown = [tables.SHUTDOWN_DEFAULT] * len(self._servos)
         # The cycle converts every joint in one units call and clamps with precomputed limits:
         # per-joint calls on numpy scalars cost more than the bus transfer's own Python.
         self._joints = units.ServoGroup.of(robot)
@@ -383,6 +385,9 @@ class DynamixelDriver(Driver):
                 for k, s in enumerate(self._servos):
                     self._limits[k] = setup.configure_eeprom(bus, self.robot, s, notes)
                     gains, clamped = setup.configure_ram(bus, s)
+                    self._shutdown[k] = bus.read(
+                        s.id, self._tables[k].address("shutdown"), 1
+                    ).value()
                     notes.extend(clamped)
                     setups.append(
                         ServoSetup(
@@ -402,9 +407,11 @@ class DynamixelDriver(Driver):
             raise
         finally:
             self._configuring = False
-        for servo, bits in zip(self._servos, self._status.values["hardware_error"], strict=True):
+        for k, (servo, bits) in enumerate(
+            zip(self._servos, self._status.values["hardware_error"], strict=True)
+        ):
             if bits:
-                notes.append(hardware_error(servo, int(bits)).message)
+                notes.append(hardware_error(servo, int(bits), shutdown=self._shutdown[k]).message)
         return ConnectReport(
             port=info,
             baud=bus.baud,
@@ -472,7 +479,10 @@ class DynamixelDriver(Driver):
         self._status.store(name, replies, self._ids, now)
         if not self._configuring:
             fault = self._status.fault(
-                self._servos, watchdog_ms=self.watchdog_ms, torque_cmd=self._torque_cmd
+                self._servos,
+                watchdog_ms=self.watchdog_ms,
+                torque_cmd=self._torque_cmd,
+                shutdown=self._shutdown,
             )
             if fault is not None:
                 raise fault
@@ -487,7 +497,7 @@ class DynamixelDriver(Driver):
                 self._status.set("hardware_error", k, bits)
                 self._status.read_t_s["hardware_error"] = time.monotonic()
                 if not self._configuring:
-                    raise hardware_error(servo, bits)
+                    raise hardware_error(servo, bits, shutdown=self._shutdown[k])
 
     def _wait_for(self, sid: int) -> None:
         deadline = time.monotonic() + self.reboot_wait_s

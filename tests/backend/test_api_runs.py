@@ -172,10 +172,12 @@ def test_full_run_to_completion(live_server: LiveServer, ctl: httpx.Client, swin
     done = live_server.wait_run(run["id"], {"completed"})
     assert done["live"]["status"] == "completed"
     s = done["summary"]
-    # One sample per control cycle over the 1.7 s trajectory (171 samples at 100 Hz).
-    assert done["n_samples"] == s["n_samples"] == SWING_SAMPLES
-    # Sample times are the loop's clock: 1.7 s, longer only if a loaded machine made it skip.
-    assert s["duration_s"] >= SWING_S - 0.011
+    # One sample per loop slot over the 1.7 s trajectory (171 slots at 100 Hz); slots a loaded
+    # machine skipped are counted, never stretch the run: it lasts its plan.
+    assert done["n_samples"] == s["n_samples"]
+    assert s["n_samples"] + s["timing"]["missed_cycles"] == SWING_SAMPLES
+    assert s["duration_s"] == pytest.approx(SWING_S, abs=1e-6)
+    assert s["timing"]["lateness_max_s"] is not None
     for key in ("tau_meas_mean_abs_N_m", "tau_model_max_abs_N_m", "tracking_rms_rad"):
         assert set(s[key]) == {"q11", "q21"}
     assert set(s["moment_mean_abs_N_m"]) == {"Mx", "My", "Mz"}
@@ -219,7 +221,8 @@ def test_pause_resume_and_stop(live_server: LiveServer, ctl: httpx.Client, swing
     assert ctl.post(f"/api/runs/{rid}/resume").status_code == 200
     live_server.wait_run(rid, {"running"})
     done = live_server.wait_run(rid, {"completed"})
-    assert done["n_samples"] > SWING_SAMPLES  # the paused time was recorded too
+    slots = done["n_samples"] + done["summary"]["timing"]["missed_cycles"]
+    assert slots > SWING_SAMPLES  # the paused time was recorded too
     # Stop mid-run: decelerates and ends "stopped", samples kept.
     run = _start(ctl, swing_id)
     live_server.wait_state(
@@ -249,7 +252,8 @@ def test_estop_mid_run_keeps_the_data(
     aborted = live_server.wait_run(run["id"], {"aborted"})
     assert aborted["error"] == "e-stop" and aborted["ended_at"] is not None
     n = aborted["n_samples"]
-    assert 60 < n < SWING_SAMPLES  # the samples up to the stop are kept
+    slots = n + aborted["summary"]["timing"]["missed_cycles"]
+    assert 60 < slots < SWING_SAMPLES  # the samples up to the stop are kept
     assert len(_csv_rows(anyone, run["id"])) - 1 == n
     assert aborted["summary"]["n_samples"] == n
     time.sleep(0.3)
