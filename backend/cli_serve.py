@@ -224,10 +224,8 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
-    # The control loop shares the interpreter with the event loop: a short switch interval
-    # lets the loop thread take the GIL back within ~1 ms (default 5 ms) of its wake-up.
-    sys.setswitchinterval(0.001)
-    app = create_app(settings)
+    # The control loop runs in a process of its own (backend.control), started by the app.
+    app = create_app(settings, log_level=args.log_level)
     config = uvicorn.Config(
         app,
         host=settings.host,

@@ -18,14 +18,14 @@ import numpy as np
 from fastapi import Depends, Request, WebSocket
 
 from backend.config import Settings
-from backend.controller import COUNTER_MASS_MODES, Controller
+from backend.control.client import ControlClient
+from backend.controller import COUNTER_MASS_MODES
 from backend.estimator import counter_mass_name
 from backend.hub import Hub
-from backend.recorder import RunRecorder
 from backend.security import Access, Lease
 from backend.snapshot import StateSnapshot
 from backend.store import Store
-from forbal_core.drivers.base import Driver
+from backend.summarizer import Summarizer
 from forbal_core.dynamics import CounterMassSpec
 from forbal_core.robot import Robot
 
@@ -43,10 +43,9 @@ class Services:
     Attributes:
         settings: The server settings.
         robot: The robot model.
-        driver: The driver (owned by the controller loop).
-        controller: The controller.
-        store: The database.
-        recorder: The run recorder (writer thread).
+        controller: The control process (commands, latest state).
+        store: The database (the web process's connection).
+        summarizer: Summarises ended runs (in this process, never beside the loop).
         access: Token and lease checks.
         hub: Latest-value fan-out of the snapshots to the websocket clients.
         started_monotonic: ``time.monotonic()`` at start-up.
@@ -56,10 +55,9 @@ class Services:
 
     settings: Settings
     robot: Robot
-    driver: Driver
-    controller: Controller
+    controller: ControlClient
     store: Store
-    recorder: RunRecorder
+    summarizer: Summarizer
     access: Access
     hub: Hub
     started_monotonic: float = field(default_factory=time.monotonic)
@@ -78,7 +76,7 @@ class Services:
     @property
     def physics_switchable(self) -> bool:
         """True if the driver's physical counter masses can be switched (the simulator)."""
-        return callable(getattr(self.driver, "set_counter_masses", None))
+        return bool(self.controller.info.get("physics_switchable", False))
 
     def set_counter_masses(self, config: CounterMassSpec) -> dict[str, Any]:
         """Switch the model's (and on the simulator, the arm's) counter-mass configuration.

@@ -50,7 +50,9 @@ def _trajectory(ctrl: Controller, *, dt_s: float = 0.01, back: bool = True) -> t
 
 
 def _new_run(store: Store) -> int:
-    return store.create_run(program_id=None, robot="forbal2", params={"repetitions": 2})
+    return store.create_run(
+        program_id=None, robot="forbal2", params={"repetitions": 2, "rate_hz": 100.0}
+    )
 
 
 def test_run_with_repetitions_completes_and_records_at_the_loop_rate(setup: Setup) -> None:
