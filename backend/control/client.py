@@ -400,9 +400,9 @@ class ControlClient:
         """Torque on/off in idle."""
         self._command("set_torque", enabled=enabled)
 
-    def estop(self) -> None:
-        """E-stop at the next cycle."""
-        self._command("estop")
+    def estop(self, *, by: str | None = None) -> None:
+        """E-stop at the next cycle (``by``: who pressed it, shown as ``estop_by``)."""
+        self._command("estop", by=by)
 
     def set_counter_masses(
         self, config: CounterMassSpec, *, allowed_modes: tuple[Mode, ...] = COUNTER_MASS_MODES
