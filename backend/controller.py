@@ -43,7 +43,7 @@ from backend.run_samples import run_columns
 from backend.runner import RunExecutor
 from backend.safety import GoalLimiter
 from backend.snapshot import Mode, StateSnapshot, initial_snapshot
-from forbal_core.drivers.base import Driver
+from forbal_core.drivers.base import Driver, SwitchesCounterMasses
 from forbal_core.dynamics import CounterMassSpec
 from forbal_core.errors import DriverError, LimitError
 from forbal_core.robot import Robot
@@ -321,9 +321,8 @@ class Controller(MotionCommandsMixin, CycleMixin):
 
         def apply(t: float) -> None:
             self._require(allowed_modes, "changing counter masses")
-            switch = getattr(self.driver, "set_counter_masses", None)
-            if callable(switch):
-                switch(config)
+            if isinstance(self.driver, SwitchesCounterMasses):
+                self.driver.set_counter_masses(config)
             self.estimator = estimator
 
         self._submit(apply)

@@ -12,7 +12,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -57,6 +57,15 @@ class Recorder(Protocol):
 
     def end(self, run_id: int, status: str, *, error: str | None = None) -> object:
         """Finish the run with its final status (never blocks)."""
+        ...
+
+
+@runtime_checkable
+class StatusRecorder(Recorder, Protocol):
+    """Optional capability of a recorder: non-final status changes (paused/running)."""
+
+    def set_status(self, run_id: int, status: str) -> object:
+        """Store ``paused`` or ``running`` in order with the samples."""
         ...
 
 
@@ -239,10 +248,10 @@ class CycleMixin:
         run = self._run
         if self._mode is Mode.RUN and run is not None:
             if run.status != self._run_status and run.status in ("paused", "running"):
-                set_status = getattr(self.recorder, "set_status", None)
-                if set_status is not None and self._run_status:
+                rec = self.recorder
+                if isinstance(rec, StatusRecorder) and self._run_status:
                     try:
-                        set_status(run.run_id, run.status)
+                        rec.set_status(run.run_id, run.status)
                     except ForbalError as exc:
                         log.error("run %d: status not stored: %s", run.run_id, exc)
             self._run_status = run.status

@@ -118,6 +118,7 @@ class BackendRunExecutor:
         return pid
 
     def _params(self, req: RunRequest, program: Program, config: Any, pid: int) -> dict[str, Any]:
+        """This run's own parameters (``RunService.launch`` adds the ones every run has)."""
         spec = self.job.spec
         accel = spec.get("accel_time_s")
         if accel is None:
@@ -131,11 +132,6 @@ class BackendRunExecutor:
             "speed_scale": 1.0,
             "repetitions": 1,
             "counter_masses": config,
-            "program_name": program.name,
-            "duration_s": req.trajectory.duration_s,
-            "n_samples_planned": req.trajectory.n_samples,
-            "rate_hz": self.svc.controller.rate_hz,
-            "driver": self.svc.settings.driver,
             "experiment": {
                 "id": self.job.id,
                 "name": self.job.name,
@@ -147,14 +143,6 @@ class BackendRunExecutor:
                 "program_id": pid,
             },
         }
-
-    def _set_masses(self, config: str | dict[str, float]) -> None:
-        svc = self.svc
-        current = svc.robot.counter_mass_set(svc.counter_masses)
-        target = svc.robot.counter_mass_set(config)
-        same = all(abs(current.get(k, 0.0) - v) < 1e-12 for k, v in target.items())
-        if not same or svc.counter_masses_name != (config if isinstance(config, str) else "custom"):
-            svc.set_counter_masses(config)
 
     def _settle(self, timeout_s: float = 5.0) -> None:
         """Wait briefly for the loop to report idle after the previous run (its final status
@@ -210,19 +198,20 @@ class BackendRunExecutor:
                     where="mode",
                 )
             pid = self._program_id(req)
-            self._set_masses(config)
+            svc.masses.ensure(config)
             params = self._params(req, req.program, config, pid)
-            run_id = svc.store.create_run(
-                program_id=pid, robot=str(svc.settings.robot), params=params
-            )
             try:
-                svc.controller.start_run(run_id, req.trajectory, repetitions=1)
+                run_id = svc.runs.launch(
+                    program_id=pid,
+                    program_name=req.program.name,
+                    trajectory=req.trajectory,
+                    params=params,
+                )
             except ForbalError as exc:
-                if svc.store.get_run(run_id).status == "planned":
-                    svc.store.delete_run(run_id)
                 raise ExperimentRunError(
                     f"run {req.key} refused: {exc}", value=req.key, where="run"
                 ) from exc
+            params = svc.store.get_run(run_id).params  # with what every run records
         with job.lock:
             job.runs[req.index]["run_id"] = run_id
             job.runs[req.index]["status"] = "running"

@@ -24,11 +24,14 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from backend.config import Settings
 from backend.control.client import ControlClient
+from backend.counter_masses import CounterMassState
 from backend.errors import PayloadTooLarge, install_error_handlers
 from backend.http_guard import HttpGuard
 from backend.hub import Hub
-from backend.routes import Services, routers
+from backend.routes import routers
+from backend.run_service import RunService
 from backend.security import Access
+from backend.services import Services
 from backend.store import Store
 from backend.summarizer import Summarizer
 from forbal_core.robot import Robot, load_robot
@@ -119,15 +122,22 @@ def start_services(settings: Settings, robot: Robot, *, log_level: str = "info")
         controller.pid,
         " (adopted)" if controller.adopted else "",
     )
+    masses = CounterMassState(
+        robot,
+        controller,
+        _counter_masses_of(robot, settings, snap.counter_masses),
+        physics_switchable=bool(controller.info.get("physics_switchable", False)),
+    )
     return Services(
         settings=settings,
         robot=robot,
         controller=controller,
         store=store,
+        masses=masses,
+        runs=RunService(settings, store, controller, masses),
         summarizer=summarizer,
         access=Access(settings),
         hub=Hub(controller, default_rate_hz=min(settings.ws_default_rate_hz, controller.rate_hz)),
-        counter_masses=_counter_masses_of(robot, settings, snap.counter_masses),
     )
 
 

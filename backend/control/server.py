@@ -41,7 +41,7 @@ from backend.controller import Controller
 from backend.recorder import RunRecorder
 from backend.snapshot import Mode
 from backend.store import Store
-from forbal_core.drivers.base import Driver, make_driver
+from forbal_core.drivers.base import Driver, ReportsConnect, SwitchesCounterMasses, make_driver
 from forbal_core.robot import Robot, load_robot
 
 log = logging.getLogger("backend.control")
@@ -152,12 +152,12 @@ class ControlServer:
                 "rate_hz": c.rate_hz,
                 "robot": self.robot.name,
                 "driver": self.settings.driver,
-                "physics_switchable": callable(getattr(self.driver, "set_counter_masses", None)),
+                "physics_switchable": isinstance(self.driver, SwitchesCounterMasses),
                 "started_at": self.started_at,
                 "state_path": str(self.channel.path),
             }
         if command == "driver_info":
-            report = getattr(self.driver, "report", None)
+            report = self.driver.report if isinstance(self.driver, ReportsConnect) else None
             return {
                 "connected": bool(self.driver.connected),
                 "report": report,

@@ -56,7 +56,6 @@ _MEASURED_PREFIXES = ("tau_meas_", "tracking_", "task_error_", "timing")
 def resolved_params(svc: Services, program: Program, p: RunParams) -> dict[str, Any]:
     """The run parameters with the program's defaults filled in (stored with the run)."""
     accel = p.accel_time_s if p.accel_time_s is not None else program.accel_time_s
-    cm = p.counter_masses if p.counter_masses is not None else svc.counter_masses
     return {
         "space": p.space or program.interpolation_space,
         "accel_time_s": DEFAULT_ACCEL_TIME_S if accel is None else accel,
@@ -65,7 +64,7 @@ def resolved_params(svc: Services, program: Program, p: RunParams) -> dict[str, 
         "dt_s": p.dt_s,
         "speed_scale": p.speed_scale,
         "repetitions": p.repetitions,
-        "counter_masses": cm if isinstance(cm, dict) else (cm or svc.robot.counter_masses.default),
+        "counter_masses": svc.masses.resolve(p.counter_masses),
     }
 
 
@@ -268,28 +267,14 @@ def start_run(
             time_law=params["time_law"],
             end_tangents=params["end_tangents"],
         )
-        previous = svc.counter_masses
-        changed = body.counter_masses is not None and body.counter_masses != previous
-        if changed:
-            svc.set_counter_masses(body.counter_masses)
-        stored = params | {
-            "program_name": program.name,
-            "duration_s": trajectory.duration_s,
-            "n_samples_planned": trajectory.n_samples,
-            "rate_hz": svc.controller.rate_hz,
-            "driver": svc.settings.driver,
-        }
-        run_id = svc.store.create_run(
-            program_id=body.program_id, robot=svc.settings.robot, params=stored
+        run_id = svc.runs.launch(
+            program_id=body.program_id,
+            program_name=program.name,
+            trajectory=trajectory,
+            params=params,
+            repetitions=body.repetitions,
+            counter_masses=body.counter_masses,
         )
-        try:
-            svc.controller.start_run(run_id, trajectory, repetitions=body.repetitions)
-        except Exception:
-            if changed:
-                svc.set_counter_masses(previous)
-            if svc.store.get_run(run_id).status == "planned":
-                svc.store.delete_run(run_id)  # refused before recording: leave no trace
-            raise
         return run_out(svc, svc.store.get_run(run_id))
 
 
