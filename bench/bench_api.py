@@ -31,6 +31,7 @@ import asyncio
 import json
 import os
 import re
+import shutil
 import signal
 import statistics
 import subprocess
@@ -62,7 +63,7 @@ class Server:
             self.proc = subprocess.Popen(
                 cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env=env
             )
-        end = time.monotonic() + 60
+        end = time.monotonic() + 240  # two interpreters start (web + control) on a busy box
         while True:
             m = re.search(r"listening on (http://\S+)", log.read_text(errors="replace"))
             if m:
@@ -208,27 +209,35 @@ def run_under_load(srv: Server, viewers: int, *, run_s: float, load: bool) -> di
             c.headers["X-Forbal-Lease"] = lease["lease_id"]
             pid = (await c.post("/api/programs", json=_program(run_s, "bench run"))).json()["id"]
             await asyncio.sleep(1.0)
-            run = (await c.post("/api/runs", json={"program_id": pid})).json()
-            rid = run["id"]
+            r = await c.post("/api/runs", json={"program_id": pid})
+            if r.status_code != 201:
+                raise RuntimeError(f"run refused: {r.status_code} {r.text}")
+            rid = r.json()["id"]
+
+            def own() -> httpx.AsyncClient:  # one connection per load task
+                return httpx.AsyncClient(base_url=srv.url, timeout=600)
 
             async def plans() -> None:
                 body = {"program": _program(600.0, "ten minutes"), "max_points": 500}
-                while not stop.is_set():
-                    await c.post("/api/plan", json=body)
-                    counts["plans"] += 1
+                async with own() as o:
+                    while not stop.is_set():
+                        await o.post("/api/plan", json=body)
+                        counts["plans"] += 1
 
             async def hour_plan() -> None:
                 t = time.perf_counter()
                 body = {"program": _program(3600.0, "one hour"), "max_points": 2000}
-                await c.post("/api/plan", json=body)
+                async with own() as o:
+                    await o.post("/api/plan", json=body)
                 counts["hour_plan_s"] = time.perf_counter() - t
 
             async def upload() -> None:
                 blob = b"t,q11,q21\n" + b"0.0,0.8,0.7\n" * (37 * 1024 * 1024 // 12)
                 try:  # refused over the cap (413), possibly before the body is read
-                    r = await c.post(
-                        "/api/programs/upload", files={"file": ("big.csv", blob, "text/csv")}
-                    )
+                    async with own() as o:
+                        r = await o.post(
+                            "/api/programs/upload", files={"file": ("big.csv", blob, "text/csv")}
+                        )
                     counts["upload_status"] = r.status_code
                 except httpx.HTTPError as exc:
                     counts["upload_status"] = type(exc).__name__
@@ -243,7 +252,11 @@ def run_under_load(srv: Server, viewers: int, *, run_s: float, load: bool) -> di
                 ]
             loops: list[dict[str, Any]] = []
             while True:
-                st = (await c.get("/api/state")).json()
+                try:
+                    st = (await c.get("/api/state")).json()
+                except httpx.TransportError:
+                    await asyncio.sleep(0.1)
+                    continue
                 if st["run"] and st["run"]["id"] == rid and st["run"]["phase"] == "trajectory":
                     loops.append(st["loop"])
                 if st["mode"] != "run" and st["run"] and st["run"]["id"] == rid:
@@ -285,7 +298,7 @@ def run_under_load(srv: Server, viewers: int, *, run_s: float, load: bool) -> di
 
 def print_load(rows: list[dict[str, Any]], what: str) -> None:
     print(
-        f"\na 20 s run on {what} (load: 2 loops of 10-minute plans, a one-hour plan, "
+        f"\na run on {what} (load: 2 loops of 10-minute plans, a one-hour plan, "
         "a 37 MB upload)"
     )
     print(
@@ -313,13 +326,24 @@ def load_figures(args: argparse.Namespace, *server_args: str) -> list[dict[str, 
         srv.close()
 
 
+def _fifo_allowed() -> bool:
+    try:
+        subprocess.run(["chrt", "-f", "1", "true"], check=True, capture_output=True)
+    except (OSError, subprocess.CalledProcessError):
+        return False
+    return True
+
+
 def bus_load_figures(args: argparse.Namespace) -> list[dict[str, Any]]:
     """The same on the emulated Dynamixel bus (``forbal emulate`` on a pty, watchdog 100 ms)."""
     tmp = tempfile.TemporaryDirectory(prefix="bench-bus-")
     link = Path(tmp.name) / "bus"
     log = open(Path(tmp.name) / "emulate.log", "wb")  # noqa: SIM115 - closed below
+    # The emulated servos stand in for hardware that answers in microseconds: run them at
+    # real-time priority too where permitted (chrt), else a starved emulator times out.
+    rt = ["chrt", "-f", "20"] if shutil.which("chrt") and _fifo_allowed() else []
     emu = subprocess.Popen(
-        [sys.executable, "-m", "forbal_core.cli", "emulate", "--link", str(link)],
+        [*rt, sys.executable, "-m", "forbal_core.cli", "emulate", "--link", str(link)],
         cwd=REPO,
         stdout=log,
         stderr=subprocess.STDOUT,
@@ -350,18 +374,16 @@ def main() -> int:
     args = p.parse_args()
     load0 = os.getloadavg()
     if args.load:
-        sim = load_figures(args)
-        bus = bus_load_figures(args) if args.bus else []
-        if args.json:
-            print(json.dumps({"sim": sim, "bus": bus}, indent=2))
-            return 0
         print(
             f"forbal backend bench under load: forbal2, 100 Hz, {os.cpu_count()} CPUs, load "
-            f"average {load0[0]:.1f} -> {os.getloadavg()[0]:.1f}"
+            f"average {load0[0]:.1f}",
+            flush=True,
         )
+        sim = load_figures(args)
         print_load(sim, "the simulated arm")
-        if bus:
-            print_load(bus, "the emulated Dynamixel bus")
+        if args.bus:
+            print_load(bus_load_figures(args), "the emulated Dynamixel bus")
+        print(f"load average at the end {os.getloadavg()[0]:.1f}")
         return 0
     srv = Server()
     try:
