@@ -297,10 +297,7 @@ def run_under_load(srv: Server, viewers: int, *, run_s: float, load: bool) -> di
 
 
 def print_load(rows: list[dict[str, Any]], what: str) -> None:
-    print(
-        f"\na run on {what} (load: 2 loops of 10-minute plans, a one-hour plan, "
-        "a 37 MB upload)"
-    )
+    print(f"\na run on {what} (load: 2 loops of 10-minute plans, a one-hour plan, a 37 MB upload)")
     print(
         "viewers  load  status     rate Hz  p99 ms  missed  late max ms  duration s  plan s  "
         "err %  plans"
