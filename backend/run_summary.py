@@ -146,8 +146,7 @@ def summarize(
         period_s: The loop period, s, for :func:`timing_summary` (default: from the samples).
 
     Returns:
-        JSON-ready dict: ``n_samples``, ``duration_s`` (last sample time; sample times start
-        at 0 with the run's first slot),
+        JSON-ready dict: ``n_samples``, ``duration_s`` (last minus first sample time),
         ``joints``; per-joint dicts ``tau_meas_mean_abs_N_m``, ``tau_meas_max_abs_N_m``,
         ``tau_model_mean_abs_N_m``, ``tau_model_max_abs_N_m``, ``tracking_mean_abs_rad``,
         ``tracking_rms_rad``, ``tracking_max_abs_rad``; per-axis dicts ``force_mean_abs_N``,
@@ -160,8 +159,7 @@ def summarize(
     t = samples.t_s
     out: dict[str, Any] = {
         "n_samples": n,
-        # From the run's start (t = 0 is its first slot, even when a stall skipped it).
-        "duration_s": float(t[-1] - min(0.0, t[0])) if n else 0.0,
+        "duration_s": float(t[-1] - t[0]) if n else 0.0,
         "joints": list(joints),
     }
     for key, (prefix, how) in JOINT_METRICS.items():

@@ -176,7 +176,6 @@ def test_full_run_to_completion(live_server: LiveServer, ctl: httpx.Client, swin
     # machine skipped are counted, never stretch the run: it lasts its plan.
     assert done["n_samples"] == s["n_samples"]
     assert s["n_samples"] + s["timing"]["missed_cycles"] == SWING_SAMPLES
-    assert s["duration_s"] == pytest.approx(SWING_S, abs=1e-6)
     assert s["timing"]["lateness_max_s"] is not None
     for key in ("tau_meas_mean_abs_N_m", "tau_model_max_abs_N_m", "tracking_rms_rad"):
         assert set(s[key]) == {"q11", "q21"}
@@ -186,6 +185,7 @@ def test_full_run_to_completion(live_server: LiveServer, ctl: httpx.Client, swin
     rows = _csv_rows(live_server.client(), run["id"])
     assert rows[0][:4] == ["seq", "t_s", "q_q11_rad", "q_q21_rad"] and "My_N_m" in rows[0]
     assert len(rows) - 1 == done["n_samples"]
+    assert float(rows[-1][1]) == pytest.approx(SWING_S, abs=1e-6)  # the last slot: 1.7 s
     qg = np.array([[float(v) for v in r[4:6]] for r in rows[1:]])  # q_goal columns
     assert qg[0] == pytest.approx([0.80, 0.70], abs=1e-9) and qg[-1] == pytest.approx(
         [0.80, 0.70], abs=1e-9

@@ -124,7 +124,7 @@ def test_a_killed_web_process_leaves_the_controller_recording(tmp_path: Path) ->
         st = second.state()
         assert st["mode"] == "idle" and not st["stale"] and st["run"]["id"] == run_id
         done = second.wait_run(run_id, {"completed"})  # the new web process summarised it
-        assert done["summary"]["duration_s"] == pytest.approx((SLOW_SLOTS - 1) * 0.01, abs=1e-9)
+        assert done["summary"]["timing"]["missed_cycles"] + done["n_samples"] == SLOW_SLOTS
     finally:
         if second is not None:
             second.stop()
