@@ -19,6 +19,7 @@ import os
 import termios
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -361,9 +362,10 @@ class DxlBus:
             # attempt may have ended at a healthy servo's damaged reply before the silent one's.
             silent = self.find_silent(ids)
             if silent is not None:
+                # (the attempts' own culprit is left out: the ping is the better witness)
+                detail = exc.message.removeprefix(f"servo {exc.servo_id}: ")
                 raise CommError(
-                    f"servo {silent} stopped answering ({what} failed: {exc.message})",
-                    servo_id=silent,
+                    f"servo {silent} stopped answering ({detail})", servo_id=silent
                 ) from exc
             raise
 
@@ -394,6 +396,7 @@ class DxlBus:
             raise PortGoneError(f"{what}: the serial port {self.port!r} is closed", where="port")
         n = 1 + (self.retries if retries is None else retries)
         failure: AttemptFailedError | None = None
+        blamed: Counter[int] = Counter()
         with self._lock:
             for k in range(n):
                 self.stats.transfers += 1
@@ -403,13 +406,26 @@ class DxlBus:
                     return attempt()
                 except AttemptFailedError as exc:
                     failure = exc
+                    if exc.servo_id is not None:
+                        blamed[exc.servo_id] += 1
                     self.stats.last_failure = exc.text
                     self._check_port_exists(what)
                     self._drain()
             self.stats.failures += 1
         assert failure is not None
-        culprit = failure.servo_id if failure.servo_id is not None else dxl_id
-        raise CommError(f"{what} failed after {n} attempts: {failure.text}", servo_id=culprit)
+        # The last attempt's culprit, else the servo most attempts blamed (random faults may
+        # leave the last attempt without one), else the addressed servo.
+        culprit = failure.servo_id
+        if culprit is None and blamed:
+            culprit = blamed.most_common(1)[0][0]
+        if culprit is None:
+            culprit = dxl_id
+        text = f"{what} failed after {n} attempts: {failure.text}"
+        if culprit is None:
+            text += " (no reply showed which servo failed)"
+        elif f"servo {culprit}" not in text:
+            text = f"servo {culprit}: {text}"
+        raise CommError(text, servo_id=culprit)
 
     def _sdk(self, fn: Callable[..., T], *args: Any) -> T:
         """Call into the SDK; a pyserial/OS error means the port is gone."""
