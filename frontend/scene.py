@@ -95,7 +95,9 @@ def arm_segments(robot: Robot, q: ArrayLike) -> dict[str, tuple[Array, Array]]:
     """The straight pieces drawn for configuration ``q`` ``(n_joints,)``: name -> (start, end).
 
     Links 11, 21 and 22 are drawn from their counter-mass shaft (``l`` behind the joint, where
-    the counter mass sits along the link) to their distal point; link 22 runs on to the tool
+    the counter mass sits along the link) to their distal joint, each in its own plane (the
+    authors' arm: links 11/12 at y = -43.1 mm, 21/22 at +43.1 mm); ``closing`` is the shaft of
+    the closing joint across the planes through p_c, ``ee`` the end effector from p_c to the tool
     point p_e. Forbal-5 adds the implement offset from joint 3 to joint 4.
     """
     q = np.asarray(q, dtype=float)
@@ -103,10 +105,12 @@ def arm_segments(robot: Robot, q: ArrayLike) -> dict[str, tuple[Array, Array]]:
     f = frame_motion(robot, q)
     l = robot.geometry.link_length_m
     seg: dict[str, tuple[Array, Array]] = {}
-    for link, distal in (("link11", "j12"), ("link21", "j22"), ("link22", "p_e")):
+    for link, distal in (("link11", "j12"), ("link21", "j22"), ("link22", "p_c22")):
         origin, x_axis = f[link].p, f[link].R[:, 0]
         seg[link] = (origin - l * x_axis, jp[distal])
-    seg["link12"] = (jp["j12"], jp["p_c"])
+    seg["link12"] = (jp["j12"], jp["p_c12"])
+    seg["closing"] = (jp["p_c12"], jp["p_c22"])
+    seg["ee"] = (jp["p_c"], jp["p_e"])
     if robot.is_spatial:
         seg["implement"] = (jp["p_e"], jp["joint4"])
     return seg
@@ -191,8 +195,9 @@ class ArmDrawing:
                 position=(pbx, 0.0, pbz / 2.0),
                 opacity=self._opacity,
             )
+        parts = {"closing": "joint", "ee": "link22"}
         for name, (a, b) in arm_segments(robot, q0).items():
-            part = name if name in COLORS else "implement"
+            part = parts.get(name, name if name in COLORS else "implement")
             radius = LINK_RADIUS_M * (0.7 if name in ("link12", "implement") else 1.0)
             pos, wxyz = segment_pose(a, b)
             self._links[name] = s.add_cylinder(

@@ -185,19 +185,26 @@ def _qmul(a: Array, b: Array) -> Array:
     )
 
 
-def ring_orientations(pose: ArrayLike) -> tuple[Array, Array, float]:
+def ring_orientations(pose: ArrayLike, *, side_m: float = 0.0) -> tuple[Array, Array, float]:
     """Local orientations of a Forbal-5 waypoint's pitch ring and yaw ring, and their azimuth.
 
     The pitch ring (child of the translation gizmo) is the five-bar plane's frame pitched:
-    ``Rz(q0) P(pitch)`` with ``q0 = atan2(y, x)`` and ``P(a) = Ry(-a)``, so its y ring turns the
-    pitch. The yaw ring (its child) is ``Rz(yaw - q0)``, so the composition is the implement's
-    frame ``Rz(q0) P(pitch) Rz(-q4)`` with ``q4 = q0 - yaw`` (:mod:`forbal_core.frames`).
+    ``Rz(q0) P(pitch)`` with q0 the mount angle that reaches the point and ``P(a) = Ry(-a)``, so
+    its y ring turns the pitch. The yaw ring (its child) is ``Rz(yaw - q0)``, so the composition
+    is the implement's frame ``Rz(q0) P(pitch) Rz(q4)`` with ``q4 = yaw - q0``
+    (:mod:`forbal_core.frames`).
+
+    Args:
+        pose: ``(x, y, z, pitch, yaw)``, m and rad.
+        side_m: How far the implement point sits beside the radial plane
+            (``geometry.implement_y_m``): ``q0 = atan2(y, x) - atan2(side, sqrt(r^2 - side^2))``.
 
     Returns:
         ``(pitch_ring_wxyz, yaw_ring_wxyz, q0_rad)``.
     """
     p = np.asarray(pose, dtype=float)
-    q0 = math.atan2(p[1], p[0])
+    rho2 = float(p[0] ** 2 + p[1] ** 2)
+    q0 = math.atan2(p[1], p[0]) - math.atan2(side_m, math.sqrt(max(rho2 - side_m**2, 0.0)))
     return _qmul(rot_z_wxyz(q0), _rot_y_wxyz(-p[3])), rot_z_wxyz(p[4] - q0), q0
 
 
@@ -237,6 +244,7 @@ class WaypointScene:
     ) -> None:
         self.scene = scene
         self.robot = robot
+        self._side_m = robot.geometry.implement_y_m if robot.is_spatial else 0.0
         self.outline_xz = outline_xz
         self.draft: ProgramDraft | None = None
         self.selected: int | None = None
@@ -465,7 +473,7 @@ class WaypointScene:
             self._gizmo = s.add_transform_controls(
                 "/wp_gizmo", scale=0.14, position=pos, disable_rotations=True, depth_test=False
             )
-            pitch_wxyz, yaw_wxyz, self._ring_q0 = ring_orientations(pose)
+            pitch_wxyz, yaw_wxyz, self._ring_q0 = ring_orientations(pose, side_m=self._side_m)
             self._pitch_ring = s.add_transform_controls(
                 "/wp_gizmo/pitch",
                 scale=0.11,
@@ -499,7 +507,7 @@ class WaypointScene:
         if position:
             self._gizmo.position = pose_to_scene(self.robot, pose)
         if self.robot.is_spatial:
-            pitch_wxyz, yaw_wxyz, self._ring_q0 = ring_orientations(pose)
+            pitch_wxyz, yaw_wxyz, self._ring_q0 = ring_orientations(pose, side_m=self._side_m)
             self._pitch_ring.wxyz, self._yaw_ring.wxyz = pitch_wxyz, yaw_wxyz
 
     def _clamp_new(self, pose: Array) -> Array:

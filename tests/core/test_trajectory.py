@@ -33,8 +33,9 @@ ROBOT5 = load_robot("forbal5")
 
 
 def _circle2(n: int = 41, period: float = 8.0) -> Waypoints:
+    # The authors' circle (centre (0.30, 0.22) m): inside their arm's limits.
     th = 2 * np.pi * np.arange(n) / (n - 1)
-    pts = np.stack([0.25 + 0.05 * np.cos(th), 0.22 + 0.05 * np.sin(th)], axis=1)
+    pts = np.stack([0.30 + 0.05 * np.cos(th), 0.22 + 0.05 * np.sin(th)], axis=1)
     return Waypoints(np.linspace(0.0, period, n), pts, "task")
 
 

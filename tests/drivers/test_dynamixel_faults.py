@@ -189,7 +189,7 @@ def test_reboot_waits_until_the_servo_answers_again(robot2: Robot) -> None:
         drv.reboot("q21")
         assert drv.bus.stats.failures > failures  # pings went unanswered while it booted
         assert (drv.read_state().hardware_error == 0).all()
-        assert emu.register(2, "position_d_gain") == robot2.servo("q21").position_d_gain
+        assert emu.register(2, "position_d_gain") == min(robot2.servo("q21").position_d_gain, 16383)
 
 
 @pytest.mark.parametrize(
