@@ -130,7 +130,7 @@ def five_bar_xml(
                 "ee",
                 "ee_motor",
                 (0.025, -0.019, 0.0),
-                "0 0 1",
+                "0 0 -1",  # the authors' forbal5.xacro at 784823d (earlier versions: +z)
                 (-2.0, 1.55),
                 rpy="1.5707963267948966 -1.5707963267948966 0",
             ),
