@@ -317,7 +317,7 @@ def test_rigid_model_of_trajectory_4_on_the_authors_arm() -> None:
         parse_experiment(
             {
                 "name": "t4",
-                "programs": [{"paper": paper}],
+                "programs": [{"paper": "forbal2:4"}],
                 "repetitions": 1,
                 "configurations": [{"kind": "unbalanced"}, {"kind": "theoretical"}],
                 "sensor_zero": {"reference": "none"},
@@ -337,9 +337,19 @@ def test_rigid_model_of_trajectory_4_on_the_authors_arm() -> None:
     )
     static = total * robot.gravity_m_s2 * c[0]  # 0.209 N*m at x_c = 11.5 mm
     assert mb["wrench"]["My"]["mean_abs"] == pytest.approx(static, abs=0.005)
-    wb = np.asarray(rigid_record(p, p.counter_masses_kg["theoretical"]).wrench)
-    wu = np.asarray(rigid_record(p, p.counter_masses_kg["unbalanced"]).wrench)
-    assert np.ptp(wb[:, 4]) < 0.2 * np.ptp(wu[:, 4])  # 0.035 vs 0.198 N*m: balanced
+    # Balanced, gravity's moment stays put along the circle (the CoM does not move); unbalanced
+    # it swings with the arm. What moves the balanced My is only the links' angular momentum.
+    traj = p.trajectory
+    g_my = {
+        k: inverse_dynamics(
+            robot, traj.q, 0 * traj.q, 0 * traj.q, counter_masses=p.counter_masses_kg[k]
+        ).wrench_gravity[:, 4]
+        for k in ("theoretical", "unbalanced")
+    }
+    # The inline design leaves the CoM moving up to 1.282 mm (docs/balance.md): 3.9 mN*m here,
+    # against 0.19 N*m unbalanced.
+    assert np.ptp(g_my["theoretical"]) < 2 * total * robot.gravity_m_s2 * 1.282e-3
+    assert np.ptp(g_my["unbalanced"]) > 0.15
 
 
 def test_paper_claims_and_distances() -> None:

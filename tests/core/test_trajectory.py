@@ -364,12 +364,24 @@ def test_long_program_grows_linearly_in_samples() -> None:
     assert np.isfinite(traj.qdd).all()
 
 
+#: The text's readings that leave the authors' arm's limits (docs/paper-readings.md): its
+#: figure of 8 (circles through their midpoint, r 0.0354 m) and its circle centred (0.25, 0.22)
+#: reach x = 0.21 m at z = 0.25 m, where q21 passes 1.28 rad; as Forbal-5's trajectory 2 the
+#: circle passes q11's 1.45 rad.
+TEXT_OUTSIDE = {("forbal2", 3): "q21", ("forbal2", 4): "q21", ("forbal5", 2): "q11"}
+
+
 @pytest.mark.parametrize("reading", ["authors", "text"])
 @pytest.mark.parametrize(("variant", "number"), [(v, n) for v, ns in NUMBERS.items() for n in ns])
 def test_paper_trajectories_are_feasible(variant: str, number: int, reading: Reading) -> None:
     robot = ROBOT2 if variant == "forbal2" else ROBOT5
     prog = paper_program(variant, number, reading=reading)
     result = check_program(prog, robot)
+    if reading == "text" and (variant, number) in TEXT_OUTSIDE:
+        assert not result.feasible
+        joint = TEXT_OUTSIDE[(variant, number)]
+        assert any(f"joint limit {joint}" in p.message for p in result.problems), result.problems
+        return
     assert result.feasible, [p.message for p in result.problems]
     traj = result.trajectory
     assert traj is not None
