@@ -99,7 +99,7 @@ def stack() -> Iterator[Stack]:
     args = argparse.Namespace(
         backend_port=0, robot="forbal2", driver="sim", serial_port=None, data=str(data)
     )
-    backend, url = start_backend(args, timeout_s=60.0)
+    backend, url = start_backend(args, timeout_s=240.0)
     port = free_port()
     log = (data / "console.log").open("wb")
     console = subprocess.Popen(
@@ -118,7 +118,7 @@ def stack() -> Iterator[Stack]:
     )
     api = BackendClient.connect(url)
     try:
-        _wait_http(f"http://127.0.0.1:{port}", console, 60.0)
+        _wait_http(f"http://127.0.0.1:{port}", console, 240.0)  # minutes on a loaded machine
         yield Stack(url, f"http://127.0.0.1:{port}", api, data, backend, console)
     finally:
         api.close()

@@ -16,6 +16,7 @@ from PIL import Image
 
 from tests.frontend.conftest import (
     Stack,
+    choose,
     click,
     tab,
     wait_text,
@@ -114,6 +115,26 @@ def test_uploaded_csv_becomes_program_and_path_appears(
     wait_text(page, "Plan: ✓ feasible")
     page.wait_for_timeout(1500)
     assert changed_fraction(before_px, canvas(page)) > 0.001  # the path and markers are drawn
+
+
+def test_paper_preset_time_law_shows_and_changes_in_the_program_tab(
+    stack: Stack, operator: Any
+) -> None:
+    page = operator
+    tab(page, "Program")
+    choose(page, "Preset", "forbal2 trajectory 1")
+    click(page, "Load preset")
+    # The authors' diamond keeps its 4 s: 402 samples, keep-duration, zero end tangents.
+    wait_text(page, "4.00 s · 402 samples (task space, keep-duration, t_a 0.5 s, zero end")
+    prog = next(p for p in stack.api.programs() if p["name"] == "forbal2_traj1")
+    assert (prog["time_law"], prog["end_tangents"]) == ("keep-duration", "zero")
+    choose(page, "Time law", "extend")
+    wait_text(page, "4.50 s · 451 samples (task space, extend, t_a 0.5 s, zero end")
+    click(page, "Save")
+    wait_until(
+        lambda: stack.api.program(prog["id"])["time_law"] == "extend", 60.0, "the saved time law"
+    )
+    assert stack.api.program(prog["id"])["end_tangents"] == "zero"
 
 
 def test_bad_file_shows_its_error(stack: Stack, operator: Any, tmp_path: Path) -> None:
