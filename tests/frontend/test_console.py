@@ -163,6 +163,7 @@ def test_click_in_the_arm_plane_adds_a_waypoint(stack: Stack, operator: Any) -> 
     click(page, "New program")
     tab(page, "Teach")
     wait_text(page, "0 waypoints, unsaved")
+    page.get_by_text("Gizmo and clicks", exact=True).first.click()  # a folder, closed at first
     page.get_by_label("Clicking the arm plane adds a waypoint", exact=True).check()
     # The camera looks at (0.16, 0, 0.27) m, so the middle of the view is near that point of the
     # plane y = 0 (the docked panels shift the view's centre a little).
