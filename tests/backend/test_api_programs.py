@@ -14,7 +14,9 @@ import httpx
 import numpy as np
 import pytest
 
+from forbal_core.programs import check_program, problem_location
 from forbal_core.programs_io import load_program
+from forbal_core.robot import load_robot
 from tests.backend.conftest import REPO, LiveServer, error_of, snapshot_of_store
 
 pytestmark = pytest.mark.timeout(300)
@@ -58,6 +60,17 @@ def test_upload_each_paper_trajectory(servers: dict[str, LiveServer], path: Path
     expected = load_program(path)
     srv = servers[expected.robot]
     r = _upload(srv, path.name, path.read_bytes())
+    # Some of the paper text's readings leave the authors' joint limits (docs/paper-readings.md):
+    # the upload refuses exactly those, naming the library's first problem, and stores nothing.
+    offline = check_program(expected, load_robot(expected.robot))
+    if offline.problems:
+        assert path.stem.endswith("_text"), offline.problems[0].message
+        assert r.status_code == 422, r.text
+        _, message = problem_location(expected, offline, 0)
+        assert error_of(r)["message"].startswith(message)
+        names = [q["name"] for q in srv.client().get("/api/programs").json()]
+        assert path.stem not in names
+        return
     assert r.status_code == 201, r.text
     p = r.json()
     assert p["name"] == path.stem and p["robot"] == expected.robot
