@@ -15,6 +15,7 @@ import httpx
 import numpy as np
 import pytest
 
+from forbal_core.balance import center_of_mass
 from forbal_core.robot import load_robot
 from tests.backend.conftest import LiveServer, error_of, snapshot_of_store
 
@@ -86,8 +87,20 @@ def test_plan_predicts_without_moving(live_server: LiveServer, swing_id: int) ->
         assert set(s["tau_model_mean_abs_N_m"]) == {"q11", "q21"}
         assert not any(k.startswith(("tau_meas", "tracking", "task_error")) for k in s)
     none, bal = plans["none"]["summary"], plans["theoretical"]["summary"]
-    # Counter masses make the gravity moment about y vanish and the joint torques shrink.
-    assert bal["moment_mean_abs_N_m"]["My"] < 0.2 * none["moment_mean_abs_N_m"]["My"]
+    # A rest-to-rest motion's momentum changes average to zero, so the mean base moment about y
+    # is the weight's: Fz times the CoM's x (the library's CoM of everything on the sensor, at
+    # the plan's poses). Counter masses move the arm's CoM onto the joint axis, 16.16 mm from the
+    # sensor on the authors' arm: a constant that the paper's calibration zeroes.
+    for config, plan in plans.items():
+        w = plan["arrays"]["wrench"]
+        x_com = center_of_mass(
+            ROBOT, np.array(plan["arrays"]["q"]), counter_masses=config, include_static=True
+        )[:, 0]
+        weight_moment = np.mean(w["Fz"]) * np.mean(x_com)
+        assert abs(np.mean(w["My"])) == pytest.approx(abs(weight_moment), rel=0.05), config
+    assert abs(np.mean(plans["theoretical"]["arrays"]["wrench"]["My"])) < 0.4 * abs(
+        np.mean(plans["none"]["arrays"]["wrench"]["My"])
+    )
     for j in ("q11", "q21"):
         assert bal["tau_model_mean_abs_N_m"][j] < none["tau_model_mean_abs_N_m"][j]
     # Fz carries the weight: more with counter masses than without (their mass is added).
