@@ -38,6 +38,7 @@ from backend.controller_types import (
     MoveAccepted,
 )
 from backend.estimator import StateEstimator
+from backend.ft_feed import FtFeed
 from backend.looptiming import LoopMeter, RateKeeper
 from backend.run_samples import sample_columns
 from backend.runner import RunExecutor
@@ -84,6 +85,8 @@ class Controller(MotionCommandsMixin, CycleMixin):
             wrench (None = the robot file's default).
         jog_timeout_s: A continuous jog stops when no new command came for this long, s.
         settings: Speeds, accelerations and safety thresholds.
+        ft: The base force/torque sensor (``backend.ft_feed.FtFeed``), or None; its faults
+            mark the measured wrench and never stop the arm.
 
     Raises:
         LimitError: ``rate_hz`` or ``jog_timeout_s`` out of range.
@@ -100,6 +103,7 @@ class Controller(MotionCommandsMixin, CycleMixin):
         counter_masses: CounterMassSpec = None,
         jog_timeout_s: float = 0.25,
         settings: ControllerSettings | None = None,
+        ft: FtFeed | None = None,
     ) -> None:
         if not 0.0 < rate_hz <= MAX_RATE_HZ:
             raise LimitError(
@@ -120,6 +124,7 @@ class Controller(MotionCommandsMixin, CycleMixin):
         self.rate_hz = float(rate_hz)
         self.period_s = 1.0 / self.rate_hz
         self.recorder = recorder
+        self.ft = ft
         self.estop_torque_off = estop_torque_off
         self.jog_timeout_s = jog_timeout_s
         self.settings = settings or ControllerSettings()

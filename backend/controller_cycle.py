@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from backend.controller_types import ControllerSettings, ControllerStateError
 from backend.estimator import StateEstimator
+from backend.ft_feed import OFF, FtFeed, FtInfo
 from backend.looptiming import LoopMeter
 from backend.motion import MotionGenerator
 from backend.runner import RunExecutor
@@ -70,6 +71,7 @@ class CycleMixin:
     limiter: GoalLimiter
     meter: LoopMeter
     recorder: Recorder | None
+    ft: FtFeed | None
     estop_torque_off: bool
     estop_by: str | None
     _estop_event: threading.Event
@@ -101,6 +103,8 @@ class CycleMixin:
         self._qdd: Array = np.zeros(n)
         self._tau_model: Array = np.full(n, np.nan)
         self._wrench: Array = np.full(6, np.nan)
+        self._wrench_measured: Array = np.full(6, np.nan)
+        self._ft_info: FtInfo = OFF
         self._loop_stats = LoopStats(rate_target_hz=self.rate_hz)
 
     # ------------------------------------------------------------------------- the cycle
@@ -123,6 +127,8 @@ class CycleMixin:
             self._qdd, self._tau_model, self._wrench = self.estimator.update(
                 st.t_s, st.q_rad, st.qd_rad_s
             )
+            if self.ft is not None:  # aligned to the joint reading; a sensor fault only marks it
+                self._wrench_measured, self._ft_info = self.ft.at(st.t_s)
             if self._mode is not Mode.FAULT:
                 torque_on = not self._torque_off and bool(np.all(st.torque_enabled))
                 faults = check_state(
@@ -189,7 +195,15 @@ class CycleMixin:
         if self._run_t0 is None:
             self._run_t0 = t
         row = np.concatenate(
-            [st.q_rad, self._goal, st.qd_rad_s, st.tau_N_m, self._tau_model, self._wrench]
+            [
+                st.q_rad,
+                self._goal,
+                st.qd_rad_s,
+                st.tau_N_m,
+                self._tau_model,
+                self._wrench,
+                self._wrench_measured,
+            ]
         )
         try:
             self.recorder.add(run.run_id, t - self._run_t0, row)
@@ -387,6 +401,8 @@ class CycleMixin:
             tau_measured=frozen_array(st.tau_N_m if st is not None else nan),
             tau_model=frozen_array(self._tau_model),
             wrench=frozen_array(self._wrench),
+            wrench_measured=frozen_array(self._wrench_measured),
+            ft=self._ft_info if self.ft is not None else None,
             torque_enabled=all(enabled),
             torque_enabled_joints=enabled,
             temperature_C=frozen_array(st.temperature_C if st is not None else nan),

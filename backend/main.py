@@ -20,9 +20,10 @@ from typing import Any
 from fastapi import FastAPI, HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from backend.config import Settings
+from backend.config import Settings, SettingsError
 from backend.controller import Controller
 from backend.errors import PayloadTooLarge, install_error_handlers
+from backend.ft_feed import FtFeed, hardware_feed, simulated_feed
 from backend.http_guard import HttpGuard
 from backend.hub import Hub
 from backend.recorder import RunRecorder
@@ -30,6 +31,7 @@ from backend.routes import Services, routers
 from backend.security import Access
 from backend.store import Store
 from forbal_core.drivers.base import Driver, make_driver
+from forbal_core.drivers.sim import SimDriver
 from forbal_core.robot import Robot, load_robot
 
 log = logging.getLogger("backend")
@@ -111,6 +113,27 @@ def build_driver(robot: Robot, settings: Settings) -> Driver:
     return make_driver(robot, settings.driver, **options)
 
 
+def build_ft(settings: Settings, driver: Driver) -> FtFeed | None:
+    """The base F/T sensor the settings choose (started; a failing sensor is reported by the
+    feed and never stops the arm), or None."""
+    choice = settings.ft_port
+    if choice == "off" or (choice == "auto" and not isinstance(driver, SimDriver)):
+        return None
+    options = {
+        "cutoff_hz": settings.ft_cutoff_hz or None,
+        "rate_hz": settings.ft_rate_hz,
+        "calibration_path": settings.data_dir / "ft_calibration.json",
+    }
+    if choice in ("auto", "sim"):
+        if not isinstance(driver, SimDriver):
+            raise SettingsError("ft_port 'sim' needs the sim driver (the arm it weighs)")
+        feed = simulated_feed(driver, **options)
+    else:
+        feed = hardware_feed(choice, baud=settings.ft_baud, model=settings.ft_model, **options)
+    feed.start()
+    return feed
+
+
 def start_services(settings: Settings, robot: Robot) -> Services:
     """Open the store and recorder, create driver and controller and start the loop."""
     store = Store(settings.data_dir)
@@ -125,6 +148,7 @@ def start_services(settings: Settings, robot: Robot) -> Services:
     rate_hz, rate_note = driver.carried_rate(settings.rate_hz)
     if rate_note is not None:
         log.warning("%s", rate_note)
+    ft = build_ft(settings, driver)
     controller = Controller(
         robot,
         driver,
@@ -133,6 +157,7 @@ def start_services(settings: Settings, robot: Robot) -> Services:
         estop_torque_off=settings.estop_torque_off,
         counter_masses=settings.counter_masses,
         jog_timeout_s=settings.jog_timeout_s,
+        ft=ft,
     )
     controller.start()
     log.info(
@@ -153,6 +178,7 @@ def start_services(settings: Settings, robot: Robot) -> Services:
         access=Access(settings),
         hub=Hub(controller, default_rate_hz=min(settings.ws_default_rate_hz, rate_hz)),
         counter_masses=settings.counter_masses,
+        ft=ft,
     )
 
 
@@ -164,7 +190,11 @@ def stop_services(svc: Services) -> None:
         try:
             svc.recorder.close()
         finally:
-            svc.store.close()
+            try:
+                svc.store.close()
+            finally:
+                if svc.ft is not None:
+                    svc.ft.stop()
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

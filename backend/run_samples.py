@@ -2,8 +2,10 @@
 
 A sample row holds, in this order, for every joint ``j`` of ``robot.joint_names``: ``q_<j>``
 (rad), ``q_goal_<j>`` (rad), ``qd_<j>`` (rad/s), ``tau_meas_<j>`` (N*m), ``tau_model_<j>``
-(N*m); then the base wrench ``Fx, Fy, Fz`` (N) and ``Mx, My, Mz`` (N*m). The time ``t`` (s) is
-stored beside the row. CSV headers append the unit: ``q_q11_rad``, ``qd_q11_rad_s``, ``Fz_N``.
+(N*m); then the model base wrench ``Fx, Fy, Fz`` (N) and ``Mx, My, Mz`` (N*m), then the base
+wrench measured by the F/T sensor ``Fx_meas`` ... ``Mz_meas`` (NaN where there was none; runs
+recorded before the sensor existed lack these columns). The time ``t`` (s) is stored beside the
+row. CSV headers append the unit: ``q_q11_rad``, ``qd_q11_rad_s``, ``Fz_N``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from backend.store_db import NotFoundError, StoreError
 _COLUMN_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 #: Base wrench columns: force (N) then moment (N*m) in frame O.
 WRENCH_AXES = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
+#: Measured base wrench columns (F/T sensor, calibrated and filtered), same order and units.
+MEASURED_AXES = tuple(f"{a}_meas" for a in WRENCH_AXES)
 #: Row-column prefixes (one column per joint) in row order, and the unit suffix used in CSV.
 JOINT_GROUPS: tuple[tuple[str, str], ...] = (
     ("q", "rad"),
@@ -95,9 +99,14 @@ def sample_columns(joint_names: Sequence[str]) -> list[str]:
 
     Order: ``q_<j>`` (rad), ``q_goal_<j>`` (rad), ``qd_<j>`` (rad/s), ``tau_meas_<j>`` (N*m),
     ``tau_model_<j>`` (N*m) for every joint, then the base wrench ``Fx, Fy, Fz`` (N) and
-    ``Mx, My, Mz`` (N*m). Five joints give 31 columns.
+    ``Mx, My, Mz`` (N*m), then the measured wrench ``Fx_meas`` ... ``Mz_meas``. Five joints
+    give 37 columns.
     """
-    return [f"{p}_{j}" for p, _ in JOINT_GROUPS for j in joint_names] + list(WRENCH_AXES)
+    return (
+        [f"{p}_{j}" for p, _ in JOINT_GROUPS for j in joint_names]
+        + list(WRENCH_AXES)
+        + list(MEASURED_AXES)
+    )
 
 
 def column_unit(name: str) -> str:
@@ -105,7 +114,7 @@ def column_unit(name: str) -> str:
     if unknown)."""
     if name == "t":
         return "s"
-    if name in WRENCH_AXES:
+    if name in WRENCH_AXES or name in MEASURED_AXES:
         return "N" if name[0] == "F" else "N_m"
     # Longest prefix first so that q_goal_ wins over q_.
     for prefix, unit in sorted(JOINT_GROUPS, key=lambda g: -len(g[0])):

@@ -41,12 +41,25 @@ WRENCH_METRICS: dict[str, tuple[tuple[str, ...], str]] = {
     "moment_mean_abs_N_m": (_MOMENTS, "mean_abs"),
     "moment_max_abs_N_m": (_MOMENTS, "max_abs"),
 }
+#: The same per-axis metrics of the wrench measured by the F/T sensor (``<axis>_meas`` columns).
+MEASURED_METRICS: dict[str, tuple[tuple[str, ...], str]] = {
+    f"measured_{key}": (tuple(f"{a}_meas" for a in axes), how)
+    for key, (axes, how) in WRENCH_METRICS.items()
+}
+#: A run whose samples carry the measured wrench in at least this fraction is ``complete``.
+COMPLETE_FRACTION = 0.999
 #: Per-joint tracking metrics (q_goal - q), rad.
 TRACKING_METRICS = ("tracking_mean_abs_rad", "tracking_rms_rad", "tracking_max_abs_rad")
 #: Task-space position error |p(q_goal) - p(q)| metrics, mm (None without a robot model).
 TASK_METRICS = ("task_error_mean_mm", "task_error_rms_mm", "task_error_max_mm")
 #: Every key :func:`compare_runs` compares.
-METRIC_KEYS = (*JOINT_METRICS, *WRENCH_METRICS, *TRACKING_METRICS, *TASK_METRICS)
+METRIC_KEYS = (
+    *JOINT_METRICS,
+    *WRENCH_METRICS,
+    *MEASURED_METRICS,
+    *TRACKING_METRICS,
+    *TASK_METRICS,
+)
 
 
 def _stat(x: NDArray[np.float64], how: str) -> float | None:
@@ -79,7 +92,10 @@ def summarize(samples: RunSamples, *, robot: Robot | None = None) -> dict[str, A
         ``tracking_rms_rad``, ``tracking_max_abs_rad``; per-axis dicts ``force_mean_abs_N``,
         ``force_max_abs_N`` (Fx, Fy, Fz) and ``moment_mean_abs_N_m``, ``moment_max_abs_N_m``
         (Mx, My, Mz); scalars ``task_error_mean_mm``, ``task_error_rms_mm``,
-        ``task_error_max_mm``.
+        ``task_error_max_mm``; ``measured_force_mean_abs_N`` ... ``measured_moment_max_abs_N_m``
+        of the F/T sensor's wrench (keyed Fx..Mz; None where it was missing) and
+        ``wrench_measured``: ``{"status": "complete" | "partial" | "missing", "fraction": the
+        share of samples with all six measured values}``.
     """
     joints = samples.joint_names
     n = len(samples)
@@ -96,6 +112,11 @@ def summarize(samples: RunSamples, *, robot: Robot | None = None) -> dict[str, A
         }
     for key, (axes, how) in WRENCH_METRICS.items():
         out[key] = {a: _stat(samples[a], how) if a in samples else None for a in axes}
+    for key, (axes, how) in MEASURED_METRICS.items():
+        out[key] = {
+            a[: -len("_meas")]: _stat(samples[a], how) if a in samples else None for a in axes
+        }
+    out["wrench_measured"] = measured_coverage(samples)
 
     q, q_goal = samples.joints("q"), samples.joints("q_goal")
     err = None if q is None or q_goal is None else q_goal - q
@@ -106,6 +127,25 @@ def summarize(samples: RunSamples, *, robot: Robot | None = None) -> dict[str, A
     for key, how in zip(TASK_METRICS, ("mean_abs", "rms", "max_abs"), strict=True):
         out[key] = None if dist_mm is None else _stat(dist_mm, how)
     return out
+
+
+def measured_coverage(samples: RunSamples) -> dict[str, Any]:
+    """How much of a run carries the measured wrench: ``status`` ``complete`` (every sample,
+    to :data:`COMPLETE_FRACTION`), ``partial`` (a sensor fault or a late start) or ``missing``
+    (no sensor, or a run recorded before the sensor columns), and the ``fraction``."""
+    cols = [f"{a}_meas" for a in (*_FORCES, *_MOMENTS)]
+    n = len(samples)
+    if n == 0 or any(c not in samples for c in cols):
+        return {"status": "missing", "fraction": 0.0}
+    ok = np.all(np.isfinite(np.stack([samples[c] for c in cols], axis=1)), axis=1)
+    fraction = float(ok.mean())
+    if fraction >= COMPLETE_FRACTION:
+        status = "complete"
+    elif fraction > 0.0:
+        status = "partial"
+    else:
+        status = "missing"
+    return {"status": status, "fraction": round(fraction, 4)}
 
 
 def _task_error_mm(

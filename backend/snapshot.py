@@ -13,12 +13,15 @@ import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from forbal_core.robot import Robot
+
+if TYPE_CHECKING:
+    from backend.ft_feed import FtInfo
 
 Array = NDArray[np.float64]
 
@@ -240,6 +243,9 @@ class StateSnapshot:
         loop: Loop timing.
         estop_by: Who pressed e-stop (the client's name and address) while in ``estop``,
             else None.
+        wrench_measured: Base wrench measured by the F/T sensor ``(6,)`` (filtered,
+            calibrated, aligned to this cycle's joint reading), NaN where there is none.
+        ft: The sensor's status at this cycle (None: no sensor configured).
     """
 
     robot: str
@@ -268,6 +274,8 @@ class StateSnapshot:
     motion: MotionInfo | None = None
     faults: tuple[Fault, ...] = field(default_factory=tuple)
     estop_by: str | None = None
+    wrench_measured: Array = field(default_factory=lambda: frozen_array(np.full(6, np.nan)))
+    ft: FtInfo | None = None
 
     def wrench_dict(self) -> dict[str, float]:
         """The wrench by component name ``{Fx, Fy, Fz, Mx, My, Mz}``."""
@@ -292,6 +300,10 @@ class StateSnapshot:
             "tau_measured": _nums(self.tau_measured),
             "tau_model": _nums(self.tau_model),
             "wrench": {k: _num(v) for k, v in self.wrench_dict().items()},
+            "wrench_measured": {
+                k: _num(v) for k, v in zip(WRENCH_AXES, self.wrench_measured.tolist(), strict=True)
+            },
+            "ft": None if self.ft is None else self.ft.to_dict(),
             "torque_enabled": self.torque_enabled,
             "torque_enabled_joints": list(self.torque_enabled_joints),
             "servo": {

@@ -20,6 +20,7 @@ from fastapi import Depends, Request, WebSocket
 from backend.config import Settings
 from backend.controller import COUNTER_MASS_MODES, Controller
 from backend.estimator import counter_mass_name
+from backend.ft_feed import FtFeed
 from backend.hub import Hub
 from backend.recorder import RunRecorder
 from backend.security import Access, Lease
@@ -52,6 +53,7 @@ class Services:
         started_monotonic: ``time.monotonic()`` at start-up.
         counter_masses: The counter-mass configuration of the model (and of the simulated arm).
         run_lock: Serialises run starts and counter-mass changes.
+        ft: The base force/torque sensor, or None.
     """
 
     settings: Settings
@@ -65,6 +67,7 @@ class Services:
     started_monotonic: float = field(default_factory=time.monotonic)
     counter_masses: CounterMassSpec = None
     run_lock: threading.Lock = field(default_factory=threading.Lock)
+    ft: FtFeed | None = None
 
     def snapshot(self) -> StateSnapshot:
         """The controller's latest snapshot."""
@@ -148,6 +151,7 @@ def routers() -> list[APIRouter]:
         balance,
         driver,
         experiments,
+        ft,
         health,
         jog,
         programs,
@@ -165,5 +169,6 @@ def routers() -> list[APIRouter]:
         runs.router,
         experiments.router,
         balance.router,
+        ft.router,
         ws.router,
     ]

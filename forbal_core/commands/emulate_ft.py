@@ -191,5 +191,10 @@ def run(args: argparse.Namespace) -> int:
     emu.start()
     print(f"forbal emulate-ft: {describe(emu)}", flush=True)
     code = serve([emu])
-    print("forbal emulate-ft: port closed", flush=True)
+    st = emu.stats()
+    print(
+        f"forbal emulate-ft: port closed after {st['ft_packets']} F/T packets "
+        f"({st['skipped']} skipped by a late emulator)",
+        flush=True,
+    )
     return code

@@ -224,6 +224,8 @@ class ArmPhysics:
 
     def _invalidate(self) -> None:
         """Forget the held M and h (after a jump in the state or the model)."""
+        self._wrench: Array | None = None  # base_wrench() of the present state, once computed
+        self._wrench_step = -1
         self._M: Array | None = None
         self._at_q = self._at_v = np.full(self._n, np.nan)
         self._bias = np.zeros(self._n)
@@ -439,8 +441,11 @@ class ArmPhysics:
         """The wrench the arm exerts on its base at frame O now ``(6,)`` N and N*m
         (``Fx, Fy, Fz, Mx, My, Mz``): the physical arm's own model (its counter masses) at the
         present state and the last step's acceleration, what a sensor under the base measures."""
-        res = self.model.inverse_dynamics(self._q, self._qd, self._qdd)
-        return np.asarray(res.wrench, dtype=float)
+        if self._wrench is None or self._wrench_step != self._steps:
+            res = self.model.inverse_dynamics(self._q, self._qd, self._qdd)
+            self._wrench = np.asarray(res.wrench, dtype=float)
+            self._wrench_step = self._steps
+        return self._wrench.copy()
 
     def energy_J(self) -> tuple[float, float]:
         """(kinetic, potential) energy of the arm, J, body by body from frames.py (potential

@@ -97,7 +97,7 @@ def test_kill_9_during_a_run(tmp_path: Path) -> None:
         n = len(samples)
         assert n == run.n_samples
         assert np.array_equal(samples.seq, np.arange(n))  # contiguous from 0
-        assert np.array_equal(samples.data, samples.seq[:, None] + np.arange(16.0))
+        assert np.array_equal(samples.data, samples.seq[:, None] + np.arange(22.0))
         assert np.all(np.diff(samples.t_s) > 0)
         # Committed up to the last flush: within a second of the kill (and not after it).
         last_t = float(samples.t_s[-1])

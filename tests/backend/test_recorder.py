@@ -14,7 +14,7 @@ from backend.store import RunStatusError, Store, StoreError, sample_columns
 from forbal_core.robot import load_robot
 
 FORBAL5 = load_robot("forbal5")
-COLS = sample_columns(FORBAL5.joint_names)  # 31 columns
+COLS = sample_columns(FORBAL5.joint_names)  # 37 columns
 
 
 @pytest.fixture
@@ -119,7 +119,7 @@ def test_bad_use_raises(store: Store, recorder: RunRecorder) -> None:
         recorder.begin(run_id, COLS)
     with pytest.raises(StoreError, match="30 values") as info:
         recorder.add(run_id, 0.0, np.zeros(30))
-    assert info.value.allowed == 31
+    assert info.value.allowed == 37
     with pytest.raises(RunStatusError):
         recorder.end(run_id, "paused")
     with pytest.raises(RunStatusError):

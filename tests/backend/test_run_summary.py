@@ -30,7 +30,8 @@ def _random_run(robot: Robot, n: int, seed: int) -> tuple[RunSamples, np.ndarray
     tau_meas = rng.normal(0.3, 1.0, (n, k))
     tau_model = rng.normal(-0.2, 0.5, (n, k))
     wrench = rng.normal([1, -2, -30, 0.1, -3, 0.5], 1.0, (n, 6))
-    data = np.hstack([q, q_goal, qd, tau_meas, tau_model, wrench])
+    measured = wrench + rng.normal(0.0, 0.1, (n, 6))
+    data = np.hstack([q, q_goal, qd, tau_meas, tau_model, wrench, measured])
     return _samples(robot, data, 0.5 + 0.01 * np.arange(n)), data
 
 
@@ -49,7 +50,7 @@ def test_summary_matches_numpy(name: str) -> None:
         for i, j in enumerate(joints):
             assert out[f"{which}_mean_abs_N_m"][j] == pytest.approx(np.abs(block[:, i]).mean())
             assert out[f"{which}_max_abs_N_m"][j] == pytest.approx(np.abs(block[:, i]).max())
-    w = data[:, 5 * k :]
+    w = data[:, 5 * k : 5 * k + 6]
     for i, a in enumerate(("Fx", "Fy", "Fz")):
         assert out["force_mean_abs_N"][a] == pytest.approx(np.abs(w[:, i]).mean())
         assert out["force_max_abs_N"][a] == pytest.approx(np.abs(w[:, i]).max())
@@ -116,7 +117,7 @@ def test_non_finite_values_are_left_out_and_missing_columns_give_none() -> None:
 
 def test_empty_run() -> None:
     robot = load_robot("forbal2")
-    s = _samples(robot, np.zeros((0, 16)), np.zeros(0))
+    s = _samples(robot, np.zeros((0, 22)), np.zeros(0))
     out = summarize(s, robot=robot)
     assert out["n_samples"] == 0 and out["duration_s"] == 0.0
     assert out["tau_meas_mean_abs_N_m"] == {"q11": None, "q21": None}
@@ -147,3 +148,32 @@ def test_compare_runs_percent_reduction() -> None:
     assert red["force_mean_abs_N"] == {"Fx": 25.0, "Fz": None}
     assert red["task_error_mean_mm"] == pytest.approx(60.0)
     assert red["tau_meas_mean_abs_N_m"] is None
+
+
+def test_measured_wrench_metrics_and_coverage() -> None:
+    robot = load_robot("forbal2")
+    s, data = _random_run(robot, 200, seed=5)
+    k = robot.n_joints
+    out = summarize(s, robot=robot)
+    m = data[:, 5 * k + 6 :]
+    assert out["measured_moment_mean_abs_N_m"]["My"] == pytest.approx(np.abs(m[:, 4]).mean())
+    assert out["measured_force_max_abs_N"]["Fz"] == pytest.approx(np.abs(m[:, 2]).max())
+    assert out["wrench_measured"] == {"status": "complete", "fraction": 1.0}
+    cut = data.copy()
+    cut[150:, 5 * k + 6 :] = np.nan  # the sensor was unplugged at sample 150
+    part = summarize(_samples(robot, cut, s.t_s), robot=robot)
+    assert part["wrench_measured"] == {"status": "partial", "fraction": 0.75}
+    assert part["measured_force_mean_abs_N"]["Fz"] == pytest.approx(np.abs(m[:150, 2]).mean())
+    cut[:, 5 * k + 6 :] = np.nan
+    none = summarize(_samples(robot, cut, s.t_s), robot=robot)
+    assert none["wrench_measured"]["status"] == "missing"
+    assert none["measured_force_mean_abs_N"]["Fz"] is None
+    old = RunSamples(  # a run recorded before the sensor columns existed
+        run_id=2,
+        columns=tuple(sample_columns(robot.joint_names))[: 5 * k + 6],
+        seq=np.arange(200, dtype=np.int64),
+        t_s=s.t_s,
+        data=data[:, : 5 * k + 6],
+    )
+    assert summarize(old, robot=robot)["wrench_measured"]["status"] == "missing"
+    assert compare_runs(out, part)["measured_moment_mean_abs_N_m"]["My"] is not None

@@ -250,6 +250,7 @@ def test_samples_csv_parses_back(store: Store) -> None:
         "qd_q11_rad_s", "qd_q21_rad_s", "tau_meas_q11_N_m", "tau_meas_q21_N_m",
         "tau_model_q11_N_m", "tau_model_q21_N_m",
         "Fx_N", "Fy_N", "Fz_N", "Mx_N_m", "My_N_m", "Mz_N_m",
+        "Fx_meas_N", "Fy_meas_N", "Fz_meas_N", "Mx_meas_N_m", "My_meas_N_m", "Mz_meas_N_m",
     ]  # fmt: skip
     assert rows[0] == header
     body = np.array([[float(v) for v in r] for r in rows[1:]])

@@ -240,7 +240,9 @@ class RftSensor:
 
     def _on_ft(self, pkt: bytes, t: float) -> None:
         wrench, bits = decode_ft(pkt, self._dividers)
-        sample = FtSample(t_s=t, seq=self._seq, wrench=wrench, overload=bits)
+        sample = FtSample(
+            t_s=t, seq=self._seq, wrench=wrench, overload=bits, spare=pkt[15] << 8 | pkt[16]
+        )
         self._seq += 1
         self._latest = sample
         self._samples.append(sample)

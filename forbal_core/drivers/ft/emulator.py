@@ -326,6 +326,10 @@ class FtEmulator:
                     start = now + self._wire(tb.COMMAND_SIZE) + PROCESS_S
                     self.stream_t0 = next_due = start + self._wire(tb.RESPONSE_SIZE)
                     seq = 0
+                    self.events.append(
+                        f"{t:.3f} s: output started, packet k due at {self.stream_t0:.6f} + "
+                        f"k / {core.rate_hz:g} s (monotonic)"
+                    )
                 was_streaming = core.streaming
             while pending and pending[0][0] <= now:
                 _, reply = pending.pop(0)

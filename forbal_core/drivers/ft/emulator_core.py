@@ -114,8 +114,9 @@ class SensorCore:
             w += np.repeat(f.drift, 3) * t_s
         if f.noise != (0.0, 0.0):
             w += self._rng.normal(0.0, 1.0, 6) * np.repeat(f.noise, 3)
-        for k in f.overloaded_axes(t_s):
-            w[k] = 1.5 * self._limit[k]
+        if f.overloads:
+            for k in f.overloaded_axes(t_s):
+                w[k] = 1.5 * self._limit[k]
         return w
 
     def reading(self, t_s: float) -> tuple[NDArray[np.int64], int]:
@@ -132,9 +133,12 @@ class SensorCore:
             w = self._filtered
             self._t_filter = t_s
         over = np.abs(w) > self._limit
-        self.overload_counts = np.minimum(self.overload_counts + (over & ~self._was_over), 255)
+        bits = 0
+        if over.any() or self._was_over.any():
+            rising = over & ~self._was_over
+            self.overload_counts = np.minimum(self.overload_counts + rising, 255)
+            bits = sum(1 << (5 - k) for k in range(6) if over[k])
         self._was_over = over
-        bits = sum(1 << (5 - k) for k in range(6) if over[k])
         counts = np.clip(np.rint((w - self.bias_ref) * self._div), -32768, 32767)
         return counts.astype(np.int64), bits
 

@@ -46,7 +46,7 @@ def checksum(data: bytes | Sequence[int]) -> int:
     return sum(data) & 0xFF
 
 
-def _frame(data: Sequence[int], size: int) -> bytes:
+def _frame(data: Sequence[int] | bytes, size: int) -> bytes:
     n_data = size - 3
     if len(data) > n_data:
         raise FtProtocolError(
@@ -54,10 +54,11 @@ def _frame(data: Sequence[int], size: int) -> bytes:
             value=len(data),
             allowed=(1, n_data),
         )
-    if any(not 0 <= b <= 255 for b in data):
-        raise FtProtocolError(f"data bytes {list(data)} outside 0..255", value=list(data))
-    body = bytes(data) + bytes(n_data - len(data))
-    return bytes([SOP]) + body + bytes([checksum(body), EOP])
+    try:
+        body = bytes(data) + bytes(n_data - len(data))
+    except ValueError:
+        raise FtProtocolError(f"data bytes {list(data)} outside 0..255", value=list(data)) from None
+    return bytes((SOP, *body, sum(body) & 0xFF, EOP))
 
 
 def encode_command(command_id: int, *params: int) -> bytes:
@@ -86,10 +87,9 @@ def encode_ft(
 ) -> bytes:
     """An F/T response: six int16 counts (Fx..Tz, big-endian) and the overload status byte."""
     c = np.asarray(counts, dtype=np.int64)
-    if c.shape != (6,) or np.any(c < -32768) or np.any(c > 32767):
+    if c.shape != (6,) or c.min() < -32768 or c.max() > 32767:
         raise FtProtocolError(f"F/T counts {c.tolist()} must be six int16 values", value=c.tolist())
-    payload = np.asarray(c, dtype=">i2").tobytes() + bytes([overload & 0x3F])
-    return encode_response(command_id, payload)
+    return _frame(bytes((command_id,)) + c.astype(">i2").tobytes() + bytes((overload & 0x3F,)), 19)
 
 
 def ft_counts(packet: bytes) -> NDArray[np.int64]:

@@ -22,12 +22,16 @@ class FtSample:
         wrench: ``(Fx, Fy, Fz, Tx, Ty, Tz)`` ``(6,)`` in N and N*m, as the sensor sends it
             (after its own bias, before any software offset).
         overload: Overload status byte (bit 5 Fx ... bit 0 Tz).
+        spare: The two don't-care bytes (15-16) as a big-endian number: meaningless on a real
+            sensor; the emulator numbers its packets there (mod 65536), which the benchmark
+            uses to find lost packets and each packet's send time.
     """
 
     t_s: float
     seq: int
     wrench: Array
     overload: int = 0
+    spare: int = 0
 
     @property
     def overloaded(self) -> tuple[str, ...]:
