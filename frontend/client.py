@@ -296,6 +296,32 @@ class BackendClient:
         out: Json = self._json("POST", "/api/reset")
         return out
 
+    def ft(self) -> Json:
+        """``GET /api/ft``: the base force/torque sensor (``present`` false without one)."""
+        out: Json = self._json("GET", "/api/ft", timeout_s=3.0)
+        return out
+
+    def ft_calibrate(self, step: int, *, window_s: float = 1.0) -> Json:
+        """``POST /api/ft/calibrate``: one step of the paper's two-step calibration."""
+        body = {"step": step, "window_s": window_s}
+        out: Json = self._json("POST", "/api/ft/calibrate", json_body=body, timeout_s=30.0)
+        return out
+
+    def ft_reset_calibration(self) -> Json:
+        """``DELETE /api/ft/calibration``: forget the offsets."""
+        out: Json = self._json("DELETE", "/api/ft/calibration")
+        return out
+
+    def ft_bias(self, on: bool) -> Json:
+        """``POST /api/ft/bias``: the sensor's own tare on/off."""
+        out: Json = self._json("POST", "/api/ft/bias", json_body={"on": on})
+        return out
+
+    def ft_reconnect(self) -> Json:
+        """``POST /api/ft/reconnect``: reopen the sensor after a fault."""
+        out: Json = self._json("POST", "/api/ft/reconnect", timeout_s=30.0)
+        return out
+
     def counter_masses(self) -> Json:
         """``GET /api/counter_masses``: ``{config, masses_kg, total_kg, physics, sets}``."""
         out: Json = self._json("GET", "/api/counter_masses")

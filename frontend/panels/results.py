@@ -67,8 +67,33 @@ def summary_rows(summary: dict[str, Any], joints: list[str]) -> list[tuple[str, 
     ):
         for a, v in (summary.get(key) or {}).items():
             out.append((f"{label} {a} ({unit})", v))
+    cov = summary.get("wrench_measured") or {"status": "missing", "fraction": 0.0}
+    out.append(
+        ("F/T sensor data", f"{cov.get('status')} ({100 * (cov.get('fraction') or 0):.0f} %)")
+    )
+    if cov.get("status") != "missing":  # the sensor's wrench beside the model's
+        for key, label, unit in MEASURED_ROWS:
+            for a, v in (summary.get(key) or {}).items():
+                out.append((f"{label} {a} ({unit})", v))
     out.append(("tracking error mean (mm)", summary.get("task_error_mean_mm")))
     return out
+
+
+#: Summary keys of the measured (F/T sensor) wrench, with their row labels.
+MEASURED_ROWS = (
+    ("measured_moment_mean_abs_N_m", "measured mean |M|", "N·m"),
+    ("measured_moment_max_abs_N_m", "measured max |M|", "N·m"),
+    ("measured_force_mean_abs_N", "measured mean |F|", "N"),
+)
+
+
+def measured_or_model(cols: dict[str, NDArray[np.float64]], axis: str) -> NDArray[np.float64]:
+    """A run's ``axis`` column from the F/T sensor where it was recorded, else the model's."""
+    meas = cols.get(f"{axis}_meas_N_m" if axis[0] == "M" else f"{axis}_meas_N")
+    model = cols[f"{axis}_N_m" if axis[0] == "M" else f"{axis}_N"]
+    if meas is None or not np.isfinite(meas).any():
+        return model
+    return meas
 
 
 class ResultsPanel:
@@ -90,7 +115,7 @@ class ResultsPanel:
             t = np.array([0.0, 1.0])
             self.cmp_m = overlay_chart(
                 gui,
-                "Base moment My: A vs B",
+                "Base moment My: A vs B (F/T sensor where recorded, else model)",
                 t,
                 [("A My", z, "#1f77b4", False), ("B My", z, "#d62728", True)],
                 y_label="moment (N·m)",
@@ -202,6 +227,7 @@ class ResultsPanel:
             "mean |M|": "moment_mean_abs_N_m",
             "max |M|": "moment_max_abs_N_m",
             "mean |F|": "force_mean_abs_N",
+            **{label: key for key, label, _ in MEASURED_ROWS},
         }
         for prefix, key in keys.items():
             if label.startswith(prefix + " "):
@@ -225,7 +251,8 @@ class ResultsPanel:
         def on_grid(tt: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
             return np.interp(t, tt, y, left=np.nan, right=np.nan)
 
-        self.cmp_m.data = (t, on_grid(ta, A["My_N_m"]), on_grid(tb, B["My_N_m"]))
+        my_a, my_b = measured_or_model(A, "My"), measured_or_model(B, "My")
+        self.cmp_m.data = (t, on_grid(ta, my_a), on_grid(tb, my_b))
         tau_a = [on_grid(ta, A[f"tau_meas_{j}_N_m"]) for j in joints]
         tau_b = [on_grid(tb, B[f"tau_meas_{j}_N_m"]) for j in joints]
         self.cmp_tau.data = (t, *tau_a, *tau_b)

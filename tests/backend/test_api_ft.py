@@ -16,9 +16,17 @@ import numpy as np
 import pytest
 
 from forbal_core.drivers.ft.emulator import FtEmulator, constant_load
+from tests.backend import conftest
 from tests.backend.conftest import LiveServer
 
 pytestmark = pytest.mark.timeout(1800)
+
+
+@pytest.fixture(autouse=True)
+def _patient_start(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A second server on a machine shared by many test suites can take over a minute to import.
+    monkeypatch.setattr(conftest, "START_TIMEOUT_S", max(conftest.START_TIMEOUT_S, 300.0))
+
 
 SWING = {
     "name": "swing",
