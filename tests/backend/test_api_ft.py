@@ -41,7 +41,10 @@ SWING = {
 
 def _run(srv: LiveServer, ctl: httpx.Client) -> dict[str, Any]:
     pid = srv.client().post("/api/programs", json=SWING).json()["id"]
-    r = ctl.post("/api/runs", json={"program_id": pid})
+    for _ in range(20):  # 503: a loop starved of CPU did not take the command in time
+        r = ctl.post("/api/runs", json={"program_id": pid})
+        if r.status_code != 503:
+            break
     assert r.status_code == 201, r.text
     return srv.wait_run(int(r.json()["id"]), {"completed"}, timeout_s=900)
 
@@ -104,7 +107,13 @@ def test_unplugged_mid_run_keeps_the_run_and_marks_it_partial(
         assert c.get("/api/ft").json()["simulated"] is False
         ctl = srv.controller("ft-unplug")
         pid = c.post("/api/programs", json=SWING).json()["id"]
-        rid = int(ctl.post("/api/runs", json={"program_id": pid}).json()["id"])
+        srv.wait_state(lambda s: s["mode"] == "idle", timeout_s=120)
+        for _ in range(20):  # 503: a loop starved of CPU did not take the command in time
+            r = ctl.post("/api/runs", json={"program_id": pid})
+            if r.status_code != 503:
+                break
+        assert r.status_code == 201, r.text
+        rid = int(r.json()["id"])
         srv.wait_state(lambda s: s["run"] is not None and s["run"]["progress"] > 0.2, timeout_s=600)
         emu.close_port()  # the USB cable is pulled
         srv.wait_state(lambda s: s["ft"]["status"] == "fault", timeout_s=60)

@@ -4,16 +4,54 @@ model plots; and the moment arrows' geometry."""
 
 from __future__ import annotations
 
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from frontend.cli_console import start_backend
+from frontend.client import BackendClient
 from frontend.panels.ft import info_md, live_md
 from frontend.wrench_arrows import M_PER_N_M, MAX_LEN_M, arrow_points, moment_of
+from tests.frontend import conftest
 from tests.frontend.conftest import Stack, click, tab, wait_text, wait_until
 
-pytestmark = pytest.mark.timeout(600)
+pytestmark = pytest.mark.timeout(900)
+#: Backend and console start-up allowed here, s: importing the web stack alone took over a
+#: minute on the machine shared by many test suites.
+START_S = 300.0
+
+
+@pytest.fixture(scope="module")
+def stack() -> Iterator[Stack]:
+    """The conftest's stack (simulated Forbal-2 and its simulated sensor), more patient."""
+    data = Path(tempfile.mkdtemp(prefix="forbal-ft-console-"))
+    args = argparse.Namespace(
+        backend_port=0, robot="forbal2", driver="sim", serial_port=None, data=str(data)
+    )
+    backend, url = start_backend(args, timeout_s=START_S)
+    port = conftest.free_port()
+    log = (data / "console.log").open("wb")
+    cmd = [sys.executable, "-m", "frontend.cli_console", "console", "--backend", url,
+           "--port", str(port)]  # fmt: skip
+    console = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    api = BackendClient.connect(url)
+    try:
+        conftest._wait_http(f"http://127.0.0.1:{port}", console, START_S)
+        yield Stack(url, f"http://127.0.0.1:{port}", api, data, backend, console)
+    finally:
+        api.close()
+        conftest._stop(console)
+        conftest._stop(backend)
+        log.close()
+        shutil.rmtree(data, ignore_errors=True)
 
 
 def test_sensor_tab_shows_the_sensor_and_calibrates(stack: Stack, operator: Any) -> None:

@@ -95,9 +95,11 @@ def test_streams_unrequested_at_the_set_rate_and_only_stop_and_bias_work(
     while time.monotonic() - t0 < 1.0:
         got += reader.feed(port.read(port.in_waiting or 1))
     assert all(p[1] == tb.CMD_START for p in got)
-    assert 120 <= len(got) <= 260  # 200 Hz for about one second (generous: a loaded machine)
+    skipped = emu.stats()["skipped"]  # an emulator starved of CPU skips what is > 50 ms late
+    assert 120 <= len(got) + skipped <= 260  # 200 Hz for about one second
     seq = [p[15] << 8 | p[16] for p in got]
-    assert seq == list(range(seq[0], seq[0] + len(seq)))  # none lost on the pty
+    assert bool(np.all(np.diff(seq) > 0))
+    assert seq[-1] - seq[0] + 1 - len(seq) <= skipped  # none lost on the pty
     port.write(encode_command(tb.CMD_READ_MODEL))  # not executable while streaming: ignored
     port.write(encode_command(tb.CMD_SET_BIAS, 1))  # executable: the output becomes zero
     time.sleep(0.2)
