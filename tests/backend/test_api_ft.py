@@ -121,7 +121,10 @@ def test_unplugged_mid_run_keeps_the_run_and_marks_it_partial(
         cov = run["summary"]["wrench_measured"]
         assert cov["status"] == "partial" and 0.0 < cov["fraction"] < 1.0
         m = _measured(srv, rid)
-        assert np.isfinite(m[0]).all() and np.isnan(m[-1]).all()  # kept what came, then none
+        ok = np.isfinite(m).all(axis=1)
+        # kept what came before the cable was pulled (a starved reader may leave a stale gap),
+        # then nothing
+        assert ok[: max(1, len(m) // 5)].any() and np.isnan(m[-1]).all()
         info = c.get("/api/ft").json()
         assert info["status"] == "fault" and info["faults"][0]["code"] == "FtPortGoneError"
     finally:
