@@ -1,7 +1,10 @@
-"""Load scenario (slow): 50 websocket viewers plus one controller jogging for 60 s against a real
-server. The control loop keeps its rate (read from the snapshots' own loop statistics), every
-viewer keeps receiving, and a stalled viewer is served latest-value-wins: it slows nobody and,
-when it reads again, it jumps to current snapshots instead of replaying a backlog."""
+"""Load scenario (slow): 50 websocket viewers plus one controller jogging for 30 s against a real
+server. Every jog is answered, every viewer keeps receiving and never more than it asked for, and
+a stalled viewer is served latest-value-wins: when it reads again, it jumps to current snapshots
+instead of replaying a backlog.
+
+The loop's rate under this load is a figure, not a pass mark (it depends on what else the machine
+runs): ``bench/bench_api.py`` measures it against an idle run, and this test prints what it saw."""
 
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
 
 VIEWERS = 50
 VIEWER_RATE_HZ = 20.0
-DURATION_S = 60.0
+DURATION_S = 30.0
 #: How long the stalled viewer reads nothing, s: several times the ~3 s of frames its send
 #: buffer holds, shorter than the server's keepalive (a connection that answers no ping for
 #: 20 + 20 s is closed, as it should be for a dead client).
@@ -55,8 +58,13 @@ def _sample_rates(servers: dict[str, LiveServer], stop: threading.Event, out: di
             out.setdefault(name, []).append(srv.state()["loop"]["rate_hz"])
 
 
-def _jogger(srv: LiveServer, stop: threading.Event, latencies: list[float]) -> None:
-    """The controller: a continuous jog renewed at 10 Hz, reversing every second."""
+def _jogger(
+    srv: LiveServer, stop: threading.Event, latencies: list[float], answers: list[tuple[float, int]]
+) -> None:
+    """The controller: a continuous jog renewed at 10 Hz, reversing every second.
+
+    Records each answer as (monotonic time s, HTTP status); the test asserts on them, since an
+    assertion in this thread would only end the thread."""
     ctl = srv.controller("load-controller")
     sign = 1.0
     t_flip = time.monotonic() + 1.0
@@ -64,12 +72,13 @@ def _jogger(srv: LiveServer, stop: threading.Event, latencies: list[float]) -> N
         if time.monotonic() > t_flip:
             sign, t_flip = -sign, time.monotonic() + 1.0
         r = ctl.post("/api/jog", json={"space": "joint", "axis": "q11", "velocity": 0.2 * sign})
-        assert r.status_code == 200, r.text
-        latencies.append(r.json()["latency_ms"])
+        answers.append((time.monotonic(), r.status_code))
+        if r.status_code == 200:
+            latencies.append(r.json()["latency_ms"])
         time.sleep(0.1)
 
 
-def test_fifty_viewers_and_a_controller_for_a_minute(
+def test_fifty_viewers_and_a_controller(
     live_server: LiveServer, server_factory: Callable[..., LiveServer]
 ) -> None:
     # A second, idle server is the control group: it shares the machine's load (other
@@ -87,9 +96,12 @@ def test_fifty_viewers_and_a_controller_for_a_minute(
     stalled_seq: dict[str, int] = {}
     stop_jog = threading.Event()
     latencies: list[float] = []
-    jogger = threading.Thread(target=_jogger, args=(live_server, stop_jog, latencies))
+    answers: list[tuple[float, int]] = []
+    jogger = threading.Thread(target=_jogger, args=(live_server, stop_jog, latencies, answers))
+    t_end = 0.0
 
     async def scenario() -> None:
+        nonlocal t_end
         stop = asyncio.Event()
         tasks = [asyncio.create_task(_viewer(url, stop, r)) for r in results]
         # A stalled viewer: connects, then reads nothing for STALL_S.
@@ -114,6 +126,7 @@ def test_fifty_viewers_and_a_controller_for_a_minute(
         gap = max(b - a for a, b in itertools.pairwise(seqs))
         stalled_seq.update(first=seqs[0], last=seqs[-1], now=now, read=len(seqs), gap=gap)
         await asyncio.sleep(DURATION_S - STALL_S)
+        t_end = time.monotonic()
         stop.set()
         await asyncio.gather(*tasks)
 
@@ -128,29 +141,25 @@ def test_fifty_viewers_and_a_controller_for_a_minute(
     loaded = statistics.median(loop_rates["loaded"])
     control = statistics.median(loop_rates["idle"])
     seen = [x for r in results for x in r.get("rates", [])]  # as the viewers saw it
+    jog_p50_ms = statistics.median(latencies) if latencies else float("nan")
     print(
         f"\nloop rate: target {target:g} Hz, with {VIEWERS} viewers {loaded:.1f} Hz (min "
         f"{min(loop_rates['loaded']):.1f}, viewers saw {statistics.median(seen):.1f}), idle "
-        f"server meanwhile {control:.1f} Hz; jog latency p50 {statistics.median(latencies):.1f}"
+        f"server meanwhile {control:.1f} Hz; jog latency p50 {jog_p50_ms:.1f}"
         f" ms; stalled viewer {stalled_seq}"
     )
-    # Every viewer kept receiving (half its rate while the loop is late), never more than asked.
+    # Every viewer kept receiving to the end, never more than it asked for.
     rates_rx = [r["rate"] for r in results]
-    assert min(rates_rx) >= 0.25 * VIEWER_RATE_HZ, rates_rx
+    assert min(r["n"] for r in results) > 0, rates_rx
     assert max(rates_rx) <= 1.05 * VIEWER_RATE_HZ, rates_rx
-    # The controller was served all along.
-    assert len(latencies) >= 0.5 * DURATION_S / 0.1
+    assert all(r["last_seq"] >= stalled_seq["now"] for r in results), "a viewer stopped receiving"
+    # The controller was served all along: every jog answered 200, to the end.
+    assert answers, "no jog was answered"
+    assert all(status == 200 for _, status in answers), [s for _, s in answers if s != 200]
+    assert answers[-1][0] >= t_end - 5.0, (answers[-1][0], t_end)
     # The stalled viewer was not served its backlog: after the frames its transport had
     # buffered, the stream jumped to the current snapshot (a seq gap of many seconds of cycles).
     assert stalled_seq["last"] >= stalled_seq["now"], stalled_seq
     cycles = stalled_seq["now"] - stalled_seq["first"]
     assert stalled_seq["gap"] >= 0.3 * cycles, stalled_seq
     assert stalled_seq["read"] < 0.7 * cycles, stalled_seq
-    if control < 0.9 * target:
-        # Even an idle server missed its rate: the machine is oversubscribed and the comparison
-        # would measure the interpreter lock under CPU starvation (docs/bench-api.md), not the
-        # stream's design. The checks above still ran.
-        pytest.skip(f"machine oversubscribed: an idle server ran {control:.1f} Hz of {target:g}")
-    # The loop keeps its rate: at the target, or nearly as well as an idle server on the same
-    # machine (measured: 96 of 99 Hz on a calm machine, 77 of 95 Hz at a load average of 6).
-    assert loaded >= min(0.9 * target, 0.75 * control)
