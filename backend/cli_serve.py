@@ -42,7 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="serial device of the Dynamixel bus, e.g. /dev/ttyUSB0 or an emulator link "
         "(--port is the HTTP port)",
     )
-    parser.add_argument("--baud", type=int, default=None, help="bus rate (default 1000000)")
+    parser.add_argument(
+        "--baud", type=int, default=None, help="bus rate (default: the robot file's [bus] baud)"
+    )
     parser.add_argument(
         "--bus-watchdog-ms",
         type=int,
@@ -62,7 +64,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="operator token (prefer FORBAL_TOKEN: a command line is visible to other users); "
         "required for a non-loopback --host",
     )
-    parser.add_argument("--rate", dest="rate_hz", type=float, default=None, help="loop rate, Hz")
+    parser.add_argument(
+        "--rate",
+        dest="rate_hz",
+        type=float,
+        default=None,
+        help="loop rate, Hz (default 100; lowered to what the servo bus carries)",
+    )
     parser.add_argument(
         "--counter-masses",
         default=None,
@@ -216,10 +224,8 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
-    # The control loop shares the interpreter with the event loop: a short switch interval
-    # lets the loop thread take the GIL back within ~1 ms (default 5 ms) of its wake-up.
-    sys.setswitchinterval(0.001)
-    app = create_app(settings)
+    # The control loop runs in a process of its own (backend.control), started by the app.
+    app = create_app(settings, log_level=args.log_level)
     config = uvicorn.Config(
         app,
         host=settings.host,

@@ -7,14 +7,14 @@ setting                    environment                 default
 robot                      FORBAL_ROBOT                ``forbal2`` (or ``forbal5``, a TOML path)
 driver                     FORBAL_DRIVER               ``sim`` (or ``dynamixel``)
 serial_port                FORBAL_SERIAL_PORT          none (required for ``dynamixel``)
-baud                       FORBAL_BAUD                 1000000
+baud                       FORBAL_BAUD                 the robot file's ``[bus] baud``
 bus_watchdog_ms            FORBAL_BUS_WATCHDOG_MS      100 (Dynamixel Bus Watchdog, 0 = off)
 host                       FORBAL_HOST                 ``127.0.0.1``
 port                       FORBAL_PORT                 8000
 data_dir                   FORBAL_DATA                 ``$XDG_DATA_HOME/forbal`` or
                                                        ``~/.local/share/forbal``
 token                      FORBAL_TOKEN                none
-rate_hz                    FORBAL_RATE_HZ              100
+rate_hz                    FORBAL_RATE_HZ              100 (lowered to what the bus carries)
 lease_timeout_s            FORBAL_LEASE_TIMEOUT_S      10
 max_upload_bytes           FORBAL_MAX_UPLOAD_BYTES     5 MiB (``forbal_core.programs_io``' cap)
 counter_masses             FORBAL_COUNTER_MASSES       the robot file's default
@@ -119,7 +119,7 @@ class Settings(BaseModel):
         driver: ``sim`` (the simulated arm) or ``dynamixel`` (a servo bus).
         serial_port: Serial device of the Dynamixel bus (e.g. ``/dev/ttyUSB0`` or the bus
             emulator's pty link). The option is ``--serial-port`` because ``--port`` is HTTP's.
-        baud: Bus rate, baud.
+        baud: Bus rate, baud (None: the robot file's ``[bus] baud``).
         bus_watchdog_ms: Dynamixel Bus Watchdog while torque is on, ms (20 ms steps, 0 = off):
             a servo that hears nothing for this long stops (the host PC stalled or died).
         host: HTTP bind address.
@@ -127,7 +127,8 @@ class Settings(BaseModel):
         data_dir: Directory of the SQLite database (created if missing).
         token: Operator token; required for any command when set, and required to bind to a
             non-loopback host.
-        rate_hz: Controller loop rate, Hz.
+        rate_hz: Controller loop rate, Hz; ``start_services`` lowers it to what the servo bus
+            carries (``Driver.carried_rate``) and logs why.
         lease_timeout_s: A control lease expires this long after its last renewal, s.
         max_upload_bytes: Largest waypoint file accepted, bytes.
         counter_masses: Counter-mass configuration at start (simulated arm and model):
@@ -151,7 +152,7 @@ class Settings(BaseModel):
     robot: str = "forbal2"
     driver: Literal["sim", "dynamixel"] = "sim"
     serial_port: str | None = None
-    baud: int = Field(default=1_000_000, gt=0, le=10_500_000)
+    baud: int | None = Field(default=None, gt=0, le=10_500_000)
     bus_watchdog_ms: int = Field(default=100, ge=0, le=2540)
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
@@ -163,7 +164,7 @@ class Settings(BaseModel):
     counter_masses: str | None = None
     estop_torque_off: bool = False
     jog_timeout_s: float = Field(default=0.25, gt=0.0, le=5.0)
-    ws_default_rate_hz: float = Field(default=50.0, gt=0.0, le=1000.0)
+    ws_default_rate_hz: float = Field(default=50.0, ge=1.0, le=200.0)
     allowed_hosts: tuple[str, ...] = ()
     allowed_origins: tuple[str, ...] = ()
     trusted_proxies: tuple[str, ...] = ()

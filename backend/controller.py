@@ -39,11 +39,11 @@ from backend.controller_types import (
 )
 from backend.estimator import StateEstimator
 from backend.looptiming import LoopMeter, RateKeeper
-from backend.run_samples import sample_columns
+from backend.run_samples import run_columns
 from backend.runner import RunExecutor
 from backend.safety import GoalLimiter
 from backend.snapshot import Mode, StateSnapshot, initial_snapshot
-from forbal_core.drivers.base import Driver
+from forbal_core.drivers.base import Driver, SwitchesCounterMasses
 from forbal_core.dynamics import CounterMassSpec
 from forbal_core.errors import DriverError, LimitError
 from forbal_core.robot import Robot
@@ -84,6 +84,10 @@ class Controller(MotionCommandsMixin, CycleMixin):
             wrench (None = the robot file's default).
         jog_timeout_s: A continuous jog stops when no new command came for this long, s.
         settings: Speeds, accelerations and safety thresholds.
+        on_publish: Called in the loop thread with every published snapshot (the control
+            process writes it to the state channel); must not block.
+        on_loop_start: Called once in the loop thread before the first cycle (e.g. to ask
+            the OS for real-time priority for that thread only).
 
     Raises:
         LimitError: ``rate_hz`` or ``jog_timeout_s`` out of range.
@@ -100,6 +104,8 @@ class Controller(MotionCommandsMixin, CycleMixin):
         counter_masses: CounterMassSpec = None,
         jog_timeout_s: float = 0.25,
         settings: ControllerSettings | None = None,
+        on_publish: Callable[[StateSnapshot], None] | None = None,
+        on_loop_start: Callable[[], None] | None = None,
     ) -> None:
         if not 0.0 < rate_hz <= MAX_RATE_HZ:
             raise LimitError(
@@ -123,6 +129,8 @@ class Controller(MotionCommandsMixin, CycleMixin):
         self.estop_torque_off = estop_torque_off
         self.jog_timeout_s = jog_timeout_s
         self.settings = settings or ControllerSettings()
+        self.on_publish = on_publish
+        self.on_loop_start = on_loop_start
         self.estimator = StateEstimator(robot, counter_masses)
         self.limiter = GoalLimiter(robot, self.period_s)
         self.meter = LoopMeter(self.rate_hz)
@@ -135,6 +143,7 @@ class Controller(MotionCommandsMixin, CycleMixin):
         self.estop_by: str | None = None  # who pressed e-stop (shown while in estop)
         self._thread: threading.Thread | None = None
         self._opened_driver = False
+        self._publish_failed = False
         self._t0 = time.monotonic()
         self._snap = initial_snapshot(robot, self.rate_hz, self.estimator.counter_masses)
 
@@ -166,6 +175,7 @@ class Controller(MotionCommandsMixin, CycleMixin):
                 self._torque_off = False
             state = self.driver.read_state()
             self._state = state
+            self._t_read = time.monotonic()
             self._goal = self.limiter.reset(state.q_rad)
         except DriverError as exc:
             self._enter_fault(0.0, [self._fault_of(exc)])
@@ -193,11 +203,21 @@ class Controller(MotionCommandsMixin, CycleMixin):
             self._opened_driver = False
 
     def _loop(self) -> None:
+        if self.on_loop_start is not None:
+            try:
+                self.on_loop_start()
+            except Exception:
+                log.exception("controller: on_loop_start failed")
         keeper = RateKeeper(self.rate_hz)
         while not self._stop_event.is_set():
             wake = keeper.wait()
             try:
-                self._cycle(wake - self._t0, keeper.overruns)
+                self._cycle(
+                    wake - self._t0,
+                    keeper.overruns,
+                    ticks=keeper.ticks,
+                    late_s=keeper.late_s,
+                )
             except Exception as exc:  # never let the loop die silently: fault and keep running
                 fault = self._fault_of(exc)
                 if fault not in self._faults:  # log a repeating failure once
@@ -209,6 +229,13 @@ class Controller(MotionCommandsMixin, CycleMixin):
         with self._cond:
             self._snap = snap
             self._cond.notify_all()
+        if self.on_publish is not None:
+            try:
+                self.on_publish(snap)
+            except Exception:  # a broken channel must not stop the arm
+                if not self._publish_failed:
+                    log.exception("controller: publishing the snapshot failed")
+                self._publish_failed = True
 
     def snapshot(self) -> StateSnapshot:
         """The latest snapshot (never blocks the loop)."""
@@ -294,9 +321,8 @@ class Controller(MotionCommandsMixin, CycleMixin):
 
         def apply(t: float) -> None:
             self._require(allowed_modes, "changing counter masses")
-            switch = getattr(self.driver, "set_counter_masses", None)
-            if callable(switch):
-                switch(config)
+            if isinstance(self.driver, SwitchesCounterMasses):
+                self.driver.set_counter_masses(config)
             self.estimator = estimator
 
         self._submit(apply)
@@ -379,7 +405,7 @@ class Controller(MotionCommandsMixin, CycleMixin):
             ramp_s=s.run_ramp_s,
         )
         if self.recorder is not None:
-            self.recorder.begin(run_id, sample_columns(self.robot.joint_names), robot=self.robot)
+            self.recorder.begin(run_id, run_columns(self.robot.joint_names), robot=self.robot)
 
         def apply(t: float) -> None:
             self._require((Mode.IDLE,), "start_run", torque=True)
@@ -387,7 +413,6 @@ class Controller(MotionCommandsMixin, CycleMixin):
             self._set_mode(Mode.RUN)
             self._run = run
             self._run_info = run.info()
-            self._run_t0 = None
 
         try:
             self._submit(apply)

@@ -7,10 +7,12 @@ driver and the mode state are never touched by two threads at once.
 from __future__ import annotations
 
 import logging
+import math
 import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -58,6 +60,15 @@ class Recorder(Protocol):
         ...
 
 
+@runtime_checkable
+class StatusRecorder(Recorder, Protocol):
+    """Optional capability of a recorder: non-final status changes (paused/running)."""
+
+    def set_status(self, run_id: int, status: str) -> object:
+        """Store ``paused`` or ``running`` in order with the samples."""
+        ...
+
+
 class CycleMixin:
     """The per-cycle logic of :class:`backend.controller.Controller`."""
 
@@ -74,6 +85,7 @@ class CycleMixin:
     estop_by: str | None
     _estop_event: threading.Event
     _snap: StateSnapshot
+    _t0: float
 
     if TYPE_CHECKING:  # provided by Controller
 
@@ -88,12 +100,15 @@ class CycleMixin:
         self._goal: Array = np.full(n, np.nan)
         self._state: JointState | None = None
         self._fresh = False
+        self._read_failed = False
+        self._t_read = math.nan  # monotonic time of the last successful driver read
+        self._ticks = 1  # slots since the previous cycle
+        self._late_s = 0.0  # how late this cycle woke after its deadline, s
         self._motion: MotionGenerator | None = None
         self._motion_info: MotionInfo | None = None
         self._run: RunExecutor | None = None
         self._run_info: RunInfo | None = None
         self._run_status = ""
-        self._run_t0: float | None = None
         self._recording_ok = True
         self._faults: tuple[Fault, ...] = ()
         self._torque_off = False
@@ -104,8 +119,17 @@ class CycleMixin:
         self._loop_stats = LoopStats(rate_target_hz=self.rate_hz)
 
     # ------------------------------------------------------------------------- the cycle
-    def _cycle(self, t: float, overruns: int) -> None:
+    def _cycle(
+        self,
+        t: float,
+        overruns: int,
+        *,
+        ticks: int = 1,
+        late_s: float = 0.0,
+    ) -> None:
         self._seq += 1
+        self._ticks = max(1, ticks)
+        self._late_s = late_s
         if self._estop_event.is_set():
             self._estop_event.clear()
             self._do_estop(t)
@@ -147,14 +171,19 @@ class CycleMixin:
 
     def _read(self, t: float) -> None:
         self._fresh = False
-        if self._mode is Mode.FAULT:
-            if t < self._next_poll:
-                return
-            self._next_poll = t + self.settings.fault_poll_s
+        # In fault (and e-stop) the state keeps being read every cycle: a torque-off arm may be
+        # falling, and the operator must see it. Only a read that fails backs off to one
+        # attempt per fault_poll_s, so a dead bus is not hammered.
+        if self._read_failed and self._mode in (Mode.FAULT, Mode.ESTOP) and t < self._next_poll:
+            return
         try:
             self._state = self.driver.read_state()
+            self._t_read = time.monotonic()
             self._fresh = True
+            self._read_failed = False
         except DriverError as exc:
+            self._read_failed = True
+            self._next_poll = t + self.settings.fault_poll_s
             if self._mode is not Mode.FAULT:
                 self._enter_fault(t, [self._fault_of(exc)])
 
@@ -169,10 +198,12 @@ class CycleMixin:
         if self._mode in (Mode.JOG, Mode.MOVE) and self._motion is not None:
             return self._motion.update(t, self._goal)
         if self._mode is Mode.RUN and self._run is not None:
-            return self._run.update(self._goal)
+            return self._run.update(self._goal, ticks=self._ticks)
         return self._goal
 
     def _write(self, t: float, desired: Array) -> None:
+        # One period's velocity step even after skipped slots: after a stall the goal catches
+        # up with the run's clock at the velocity limit rather than jumping.
         goal, _ = self.limiter.limit(desired)
         self._goal = goal
         try:
@@ -186,13 +217,22 @@ class CycleMixin:
             return
         if not self._recording_ok:
             return
-        if self._run_t0 is None:
-            self._run_t0 = t
+        # The sample time is the run's slot count, not the wake-up time: slots skipped by a late
+        # cycle leave a gap (and count as missed), they never stretch the run's clock.
+        t_run = run.sample_index * self.period_s
         row = np.concatenate(
-            [st.q_rad, self._goal, st.qd_rad_s, st.tau_N_m, self._tau_model, self._wrench]
+            [
+                st.q_rad,
+                self._goal,
+                st.qd_rad_s,
+                st.tau_N_m,
+                self._tau_model,
+                self._wrench,
+                (self._late_s,),
+            ]
         )
         try:
-            self.recorder.add(run.run_id, t - self._run_t0, row)
+            self.recorder.add(run.run_id, t_run, row)
         except ForbalError as exc:  # a storage problem must not stop the arm
             log.error("run %d: recording stopped: %s", run.run_id, exc)
             self._recording_ok = False
@@ -208,10 +248,10 @@ class CycleMixin:
         run = self._run
         if self._mode is Mode.RUN and run is not None:
             if run.status != self._run_status and run.status in ("paused", "running"):
-                set_status = getattr(self.recorder, "set_status", None)
-                if set_status is not None and self._run_status:
+                rec = self.recorder
+                if isinstance(rec, StatusRecorder) and self._run_status:
                     try:
-                        set_status(run.run_id, run.status)
+                        rec.set_status(run.run_id, run.status)
                     except ForbalError as exc:
                         log.error("run %d: status not stored: %s", run.run_id, exc)
             self._run_status = run.status
@@ -288,6 +328,7 @@ class CycleMixin:
             if enabled:
                 st = self.driver.read_state()
                 self._state = st
+                self._t_read = time.monotonic()
                 self._goal = self.limiter.reset(st.q_rad)
         except DriverError as exc:
             self._enter_fault(t, [self._fault_of(exc)])
@@ -334,6 +375,8 @@ class CycleMixin:
                 f"reset failed: {faults[0].message}", value=faults[0].code, where="driver"
             )
         self._state, self._fresh = st, True
+        self._t_read = time.monotonic()
+        self._read_failed = False
         self._torque_off = False
         self._goal = self.limiter.reset(st.q_rad)
         self.estimator.reset()
@@ -371,6 +414,7 @@ class CycleMixin:
             return np.full(len(self.robot.pose_axes), np.nan)
 
         enabled = tuple(bool(b) for b in st.torque_enabled) if st is not None else (False,) * n
+        now = time.monotonic()
         return StateSnapshot(
             robot=self.robot.name,
             joint_names=self.robot.joint_names,
@@ -398,4 +442,7 @@ class CycleMixin:
             motion=self._motion_info,
             faults=self._faults,
             estop_by=self.estop_by if self._mode is Mode.ESTOP else None,
+            t_read=self._t_read - self._t0,
+            age_s=now - self._t_read,
+            stale=not self._fresh,
         )

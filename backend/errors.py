@@ -11,8 +11,8 @@ Status codes (``docs/api.md`` has the table):
 =================================================================  ====
 ProgramFormatError, KinematicsError, TrajectoryError, LimitError,  422
 RobotConfigError, BalanceError, DynamicsError, ExperimentError,
-request validation
-NotFoundError                                                       404
+request validation, a pydantic ValidationError from request data
+NotFoundError, a path id outside 1..2^63-1                          404
 ControllerStateError, RunStatusError, ConflictError                 409
 AccessDenied                                                        403
 PayloadTooLarge                                                     413
@@ -31,6 +31,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.controller import ControllerStateError, ControllerTimeoutError
@@ -125,7 +126,7 @@ def error_response(exc: ForbalError) -> JSONResponse:
     return JSONResponse(error_body(exc), status_code=status)
 
 
-def validation_error(exc: RequestValidationError) -> ForbalError:
+def validation_error(exc: RequestValidationError | ValidationError) -> ForbalError:
     """The first pydantic problem of a request as a :class:`LimitError`-like error body.
 
     ``where`` is the dotted location (``body.waypoints.2.t_s``), ``value`` the input given.
@@ -140,6 +141,34 @@ def validation_error(exc: RequestValidationError) -> ForbalError:
     ctx = first.get("ctx")
     allowed = ctx.get("expected") if isinstance(ctx, dict) else None
     return ForbalError(text, value=_short(first.get("input")), allowed=allowed, where=where)
+
+
+#: Bounds errors of an integer in a URL path (``PathId`` in ``backend.schemas``).
+_PATH_ID_BOUNDS = frozenset({"greater_than_equal", "less_than_equal"})
+
+
+def unknown_path_id(exc: RequestValidationError) -> NotFoundError | None:
+    """A 404 for a path id outside 1..2^63-1 (it can name nothing, like any unknown id), else
+    None (an ordinary 422)."""
+    errors = list(exc.errors())
+    if not errors or not all(
+        e.get("type") in _PATH_ID_BOUNDS
+        and len(e.get("loc") or ()) == 2
+        and e["loc"][0] == "path"
+        and str(e["loc"][1]).endswith("_id")
+        for e in errors
+    ):
+        return None
+    first = errors[0]
+    name = str(first["loc"][1])
+    what = name.removesuffix("_id")
+    value = first.get("input")
+    return NotFoundError(
+        f"no {what} {value}: {name} is outside 1..{2**63 - 1}, the ids the store can hold",
+        value=_short(value),
+        allowed=(1, 2**63 - 1),
+        where=f"path.{name}",
+    )
 
 
 def _short(value: Any, limit: int = 200) -> Any:
@@ -159,8 +188,20 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        missing = unknown_path_id(exc)
+        if missing is not None:
+            return error_response(missing)
         body = json_safe(validation_error(exc).to_dict())
         body["type"] = "RequestValidationError"
+        return JSONResponse({"error": body}, status_code=422)
+
+    @app.exception_handler(ValidationError)
+    async def _model(request: Request, exc: ValidationError) -> JSONResponse:
+        # A model built from request data inside a handler (the robot model's rules, a program
+        # format) refused it: the client's input, so 422 like request validation, never a 500.
+        log.info("%s: pydantic ValidationError from request data: %s", request.url.path, exc)
+        body = json_safe(validation_error(exc).to_dict())
+        body["type"] = "ValidationError"
         return JSONResponse({"error": body}, status_code=422)
 
     @app.exception_handler(StarletteHTTPException)

@@ -15,12 +15,14 @@ configuration until the operator has mounted the masses.
 from __future__ import annotations
 
 import contextlib
+import logging
 import time
 from typing import TYPE_CHECKING, Any
 
 from backend.controller import ControllerStateError, Mode
 from backend.experiments_io import record_of
 from backend.experiments_job import ExperimentCancelledError, ExperimentJob, ExperimentRunError
+from backend.run_summary import timing_warning
 from backend.store_runs import TERMINAL_STATUSES
 from forbal_core.errors import ForbalError
 from forbal_core.experiments import RunRequest
@@ -29,6 +31,8 @@ from forbal_core.programs import DEFAULT_ACCEL_TIME_S, Program
 
 if TYPE_CHECKING:
     from backend.routes import Services
+
+log = logging.getLogger(__name__)
 
 #: Poll period while waiting for a run, s.
 POLL_S = 0.05
@@ -94,12 +98,15 @@ class BackendRunExecutor:
         wanted = req.program
         for stored in self.svc.store.list_programs():
             p = stored.program
-            if (p.name, p.robot, p.space, p.interpolation, p.accel_time_s, p.t_s, p.values) == (
+            key = (p.name, p.robot, p.space, p.interpolation, p.accel_time_s, p.time_law)
+            if (*key, p.end_tangents, p.t_s, p.values) == (
                 wanted.name,
                 wanted.robot,
                 wanted.space,
                 wanted.interpolation,
                 wanted.accel_time_s,
+                wanted.time_law,
+                wanted.end_tangents,
                 wanted.t_s,
                 wanted.values,
             ):
@@ -111,6 +118,7 @@ class BackendRunExecutor:
         return pid
 
     def _params(self, req: RunRequest, program: Program, config: Any, pid: int) -> dict[str, Any]:
+        """This run's own parameters (``RunService.launch`` adds the ones every run has)."""
         spec = self.job.spec
         accel = spec.get("accel_time_s")
         if accel is None:
@@ -118,15 +126,12 @@ class BackendRunExecutor:
         return {
             "space": program.interpolation_space,
             "accel_time_s": DEFAULT_ACCEL_TIME_S if accel is None else float(accel),
+            "time_law": program.planned_time_law,
+            "end_tangents": program.planned_end_tangents,
             "dt_s": float(spec.get("dt_s", 0.01)),
             "speed_scale": 1.0,
             "repetitions": 1,
             "counter_masses": config,
-            "program_name": program.name,
-            "duration_s": req.trajectory.duration_s,
-            "n_samples_planned": req.trajectory.n_samples,
-            "rate_hz": self.svc.controller.rate_hz,
-            "driver": self.svc.settings.driver,
             "experiment": {
                 "id": self.job.id,
                 "name": self.job.name,
@@ -138,14 +143,6 @@ class BackendRunExecutor:
                 "program_id": pid,
             },
         }
-
-    def _set_masses(self, config: str | dict[str, float]) -> None:
-        svc = self.svc
-        current = svc.robot.counter_mass_set(svc.counter_masses)
-        target = svc.robot.counter_mass_set(config)
-        same = all(abs(current.get(k, 0.0) - v) < 1e-12 for k, v in target.items())
-        if not same or svc.counter_masses_name != (config if isinstance(config, str) else "custom"):
-            svc.set_counter_masses(config)
 
     def _settle(self, timeout_s: float = 5.0) -> None:
         """Wait briefly for the loop to report idle after the previous run (its final status
@@ -201,19 +198,20 @@ class BackendRunExecutor:
                     where="mode",
                 )
             pid = self._program_id(req)
-            self._set_masses(config)
+            svc.masses.ensure(config)
             params = self._params(req, req.program, config, pid)
-            run_id = svc.store.create_run(
-                program_id=pid, robot=str(svc.settings.robot), params=params
-            )
             try:
-                svc.controller.start_run(run_id, req.trajectory, repetitions=1)
+                run_id = svc.runs.launch(
+                    program_id=pid,
+                    program_name=req.program.name,
+                    trajectory=req.trajectory,
+                    params=params,
+                )
             except ForbalError as exc:
-                if svc.store.get_run(run_id).status == "planned":
-                    svc.store.delete_run(run_id)
                 raise ExperimentRunError(
                     f"run {req.key} refused: {exc}", value=req.key, where="run"
                 ) from exc
+            params = svc.store.get_run(run_id).params  # with what every run records
         with job.lock:
             job.runs[req.index]["run_id"] = run_id
             job.runs[req.index]["status"] = "running"
@@ -242,7 +240,11 @@ class BackendRunExecutor:
         }
         record = record_of(svc.store.samples(run_id), meta)
         m = run_metrics(record)
+        warning = timing_warning(run_id, run.summary)
+        if warning:
+            log.warning("experiment %d: %s", job.id, warning)
         with job.lock:
+            job.runs[req.index]["timing_warning"] = warning
             job.runs[req.index]["metrics"] = {
                 "My_mean_abs_N_m": m["wrench"]["My"]["mean_abs"],
                 "My_max_abs_N_m": m["wrench"]["My"]["max_abs"],

@@ -22,6 +22,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from backend.run_samples import RunSamples
+from backend.schemas import MAX_ID
 from backend.store import Store
 from forbal_core.experiments import ExperimentPlan, paper_experiment, parse_experiment
 from forbal_core.experiments import plan_experiment as core_plan
@@ -131,11 +132,12 @@ def spec_body(
                 )
             if "program_id" in e:
                 pid = e.pop("program_id")
-                if not isinstance(pid, int) or isinstance(pid, bool) or pid < 1:
+                if not isinstance(pid, int) or isinstance(pid, bool) or not 1 <= pid <= MAX_ID:
                     raise _fail(
-                        f"program_id {pid!r} must be a positive integer",
+                        f"program_id {pid!r} must be an integer in 1..{MAX_ID}",
                         where=f"programs.{i}.program_id",
                         value=pid,
+                        allowed=(1, MAX_ID),
                     )
                 if "program" in e or "paper" in e:
                     raise _fail(

@@ -36,25 +36,38 @@ class RateKeeper:
         self.period_s = 1.0 / rate_hz
         self._clock = clock
         self._sleep = sleep
-        self._next = clock() + self.period_s
+        self.t0 = clock()
+        self._next = self.t0 + self.period_s
+        #: Slot of the last wake-up: its deadline is ``t0 + index * period_s``.
+        self.index = 0
+        #: Slots the last wake-up advanced (1 on time, more after a skip).
+        self.ticks = 1
+        #: How late the last wake-up was after the deadline it waited for (the slot after the
+        #: previous one), s; includes the skipped slots.
+        self.late_s = 0.0
         self.overruns = 0
 
     def wait(self) -> float:
         """Sleep until the next deadline; returns the clock time after waking.
 
         If the deadline passed more than one period ago, the missed slots are dropped
-        (``overruns`` counts them) and the schedule restarts from now.
+        (``overruns`` counts them) and the schedule restarts from now; ``index`` then jumps by
+        ``ticks`` slots, so a slot index always follows the clock (a late cycle skips ahead,
+        never stretches the schedule).
         """
         now = self._clock()
         delay = self._next - now
+        missed = 0
         if delay > 0.0:
             self._sleep(delay)
             now = self._clock()
         elif -delay > self.period_s:
             missed = int(-delay // self.period_s)
             self.overruns += missed
-            self._next += missed * self.period_s
-        self._next += self.period_s
+        self.late_s = max(0.0, now - self._next)
+        self._next += (missed + 1) * self.period_s
+        self.ticks = missed + 1
+        self.index += self.ticks
         return now
 
 

@@ -1,12 +1,14 @@
-"""The FastAPI application: :func:`create_app` wires robot, driver, store, recorder and
-controller together for the lifetime of the server.
+"""The FastAPI application: :func:`create_app` builds the services of the web process and
+starts (or adopts) the control process for the lifetime of the server.
 
-Start-up (the app's lifespan): load the robot model, open the store in the data directory (runs a
-crashed process left running are marked ``aborted``), start the run recorder, create the driver
-(``sim`` by default) and the controller, and start the control loop (a driver that fails to
-connect leaves the loop in ``fault`` mode, so the API still answers and ``POST /api/reset``
-retries). Shut-down: stop the loop (an active run ends ``aborted``, its samples kept), flush the
-recorder, close the store.
+Start-up (the app's lifespan): load the robot model, start the control process
+(:mod:`backend.control`: driver, loop, estimator and run recorder in a process of their own,
+which also marks runs a dead control process left running ``aborted``) or adopt the one still
+running on this data directory, open the web process's store, start the run summarizer. A driver
+that fails to connect leaves the loop in ``fault`` mode, so the API still answers and
+``POST /api/reset`` retries; a control process that died is restarted by ``POST /api/reset``.
+Shut-down: stop the control process (an active run ends ``aborted``, its samples kept, the
+recorder flushed), summarise what ended, close the store.
 """
 
 from __future__ import annotations
@@ -21,15 +23,17 @@ from fastapi import FastAPI, HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from backend.config import Settings
-from backend.controller import Controller
+from backend.control.client import ControlClient
+from backend.counter_masses import CounterMassState
 from backend.errors import PayloadTooLarge, install_error_handlers
 from backend.http_guard import HttpGuard
 from backend.hub import Hub
-from backend.recorder import RunRecorder
-from backend.routes import Services, routers
+from backend.routes import routers
+from backend.run_service import RunService
 from backend.security import Access
+from backend.services import Services
 from backend.store import Store
-from forbal_core.drivers.base import Driver, make_driver
+from backend.summarizer import Summarizer
 from forbal_core.robot import Robot, load_robot
 
 log = logging.getLogger("backend")
@@ -96,77 +100,73 @@ class BodySizeLimit:
         await self.app(scope, limited, send)
 
 
-def build_driver(robot: Robot, settings: Settings) -> Driver:
-    """The driver chosen by the settings (``sim``: real-time simulator with the start-up
-    counter masses; ``dynamixel``: the bus on ``serial_port``)."""
-    options: dict[str, Any]
-    if settings.driver == "sim":
-        options = {"counter_masses": settings.counter_masses, "realtime": True}
-    else:
-        options = {
-            "port": settings.serial_port,
-            "baud": settings.baud,
-            "watchdog_ms": settings.bus_watchdog_ms,
-        }
-    return make_driver(robot, settings.driver, **options)
-
-
-def start_services(settings: Settings, robot: Robot) -> Services:
-    """Open the store and recorder, create driver and controller and start the loop."""
-    store = Store(settings.data_dir)
+def start_services(settings: Settings, robot: Robot, *, log_level: str = "info") -> Services:
+    """Start (or adopt) the control process, open the store, start the summarizer."""
+    controller = ControlClient(settings, robot, log_level=log_level)
+    controller.start()  # the control process recovers the store before its loop starts
     try:
-        recorder = RunRecorder(store.path)
+        store = Store(settings.data_dir, recover=False)
     except BaseException:
-        store.close()
+        controller.stop()
         raise
-    driver = build_driver(robot, settings)
-    controller = Controller(
-        robot,
-        driver,
-        rate_hz=settings.rate_hz,
-        recorder=recorder,
-        estop_torque_off=settings.estop_torque_off,
-        counter_masses=settings.counter_masses,
-        jog_timeout_s=settings.jog_timeout_s,
-    )
-    controller.start()
+    summarizer = Summarizer(store)
+    summarizer.start()
+    snap = controller.wait_for_seq(1, 30.0) if controller.alive else controller.snapshot()
     log.info(
-        "forbal backend: %s on %s driver, loop %g Hz, data %s, mode %s",
+        "forbal backend: %s on %s driver, loop %g Hz, data %s, mode %s, control pid %s%s",
         robot.name,
         settings.driver,
-        settings.rate_hz,
+        controller.rate_hz,
         store.path,
-        controller.snapshot().mode,
+        snap.mode,
+        controller.pid,
+        " (adopted)" if controller.adopted else "",
+    )
+    masses = CounterMassState(
+        robot,
+        controller,
+        _counter_masses_of(robot, settings, snap.counter_masses),
+        physics_switchable=bool(controller.info.get("physics_switchable", False)),
     )
     return Services(
         settings=settings,
         robot=robot,
-        driver=driver,
         controller=controller,
         store=store,
-        recorder=recorder,
+        masses=masses,
+        runs=RunService(settings, store, controller, masses),
+        summarizer=summarizer,
         access=Access(settings),
-        hub=Hub(controller, default_rate_hz=min(settings.ws_default_rate_hz, settings.rate_hz)),
-        counter_masses=settings.counter_masses,
+        hub=Hub(controller, default_rate_hz=min(settings.ws_default_rate_hz, controller.rate_hz)),
     )
 
 
+def _counter_masses_of(robot: Robot, settings: Settings, running: str) -> Any:
+    """The configuration to show: the setting, unless an adopted controller runs a named set."""
+    if running in robot.counter_masses.sets or running == "none":
+        return running
+    return settings.counter_masses
+
+
 def stop_services(svc: Services) -> None:
-    """Stop the loop (aborting a run), flush the recorder, close the store."""
+    """Stop the control process (aborting a run, flushing its recorder), summarise what ended,
+    close the store."""
     try:
         svc.controller.stop()
     finally:
         try:
-            svc.recorder.close()
+            svc.summarizer.stop()
+            svc.summarizer.run_once()
         finally:
             svc.store.close()
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, *, log_level: str = "info") -> FastAPI:
     """The backend application.
 
     Args:
         settings: Server settings (default: from the ``FORBAL_*`` environment).
+        log_level: Log level of the control process.
 
     Raises:
         SettingsError: Bad settings (e.g. a non-loopback host without a token).
@@ -177,7 +177,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        svc = start_services(settings, robot)
+        svc = start_services(settings, robot, log_level=log_level)
         app.state.services = svc
         try:
             yield

@@ -84,13 +84,21 @@ class RunRecorder:
         flush_interval_s: Longest time a sample waits in memory before it is committed, s,
             in ``FLUSH_INTERVAL_RANGE_S``.
         max_batch: Commit early once this many samples are pending.
+        summarize: Compute and store the run's summary after its final status. The control
+            process passes False: a summary is CPU work that must not run beside the loop;
+            the web process's :class:`~backend.summarizer.Summarizer` does it.
 
     Raises:
         StoreError: Bad settings or the database cannot be opened.
     """
 
     def __init__(
-        self, store_path: Path, *, flush_interval_s: float = 0.25, max_batch: int = 5000
+        self,
+        store_path: Path,
+        *,
+        flush_interval_s: float = 0.25,
+        max_batch: int = 5000,
+        summarize: bool = True,
     ) -> None:
         lo, hi = FLUSH_INTERVAL_RANGE_S
         if not lo <= flush_interval_s <= hi:
@@ -106,6 +114,7 @@ class RunRecorder:
             )
         self.flush_interval_s = float(flush_interval_s)
         self.max_batch = int(max_batch)
+        self.summarize = summarize
         self.stats = RecorderStats()
         self._queue: queue.SimpleQueue[tuple[int, float, bytes] | _Command] = queue.SimpleQueue()
         # Caller side: run_id -> row width (values), to reject bad rows in add() at once.
@@ -346,7 +355,8 @@ class RunRecorder:
                 seqs.pop(cmd.run_id, None)
                 robot = robots.pop(cmd.run_id, None)
                 store.set_run_status(cmd.run_id, cmd.status, error=cmd.error)
-                store.summarize_run(cmd.run_id, robot=robot)
+                if self.summarize:
+                    store.summarize_run(cmd.run_id, robot=robot)
             elif cmd.kind == "close":
                 for _ in range(3):  # the flush before this one may have hit a lock
                     self._flush(store, pending)

@@ -100,10 +100,20 @@ def sample_columns(joint_names: Sequence[str]) -> list[str]:
     return [f"{p}_{j}" for p, _ in JOINT_GROUPS for j in joint_names] + list(WRENCH_AXES)
 
 
+#: Timing column appended by the controller to every recorded row: how late the cycle woke
+#: after its deadline, s (skipped slots included).
+TIMING_COLUMNS = ("lateness",)
+
+
+def run_columns(joint_names: Sequence[str]) -> list[str]:
+    """The columns the controller records: :func:`sample_columns` plus ``lateness`` (s)."""
+    return [*sample_columns(joint_names), *TIMING_COLUMNS]
+
+
 def column_unit(name: str) -> str:
     """Unit suffix of a sample column (``"rad"``, ``"rad_s"``, ``"N_m"``, ``"N"``, ``"s"``; ``""``
     if unknown)."""
-    if name == "t":
+    if name == "t" or name in TIMING_COLUMNS:
         return "s"
     if name in WRENCH_AXES:
         return "N" if name[0] == "F" else "N_m"

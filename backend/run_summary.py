@@ -45,6 +45,11 @@ WRENCH_METRICS: dict[str, tuple[tuple[str, ...], str]] = {
 TRACKING_METRICS = ("tracking_mean_abs_rad", "tracking_rms_rad", "tracking_max_abs_rad")
 #: Task-space position error |p(q_goal) - p(q)| metrics, mm (None without a robot model).
 TASK_METRICS = ("task_error_mean_mm", "task_error_rms_mm", "task_error_max_mm")
+#: A run's timing is *degraded* when the loop missed more than this fraction of its slots ...
+TIMING_MAX_MISSED_FRACTION = 0.01
+#: ... or a cycle woke more than this late after its deadline, s (the goal then jumped by
+#: five 100 Hz samples: the measured torques and wrench of that stretch are not the plan's).
+TIMING_MAX_LATE_S = 0.05
 #: Every key :func:`compare_runs` compares.
 METRIC_KEYS = (*JOINT_METRICS, *WRENCH_METRICS, *TRACKING_METRICS, *TASK_METRICS)
 
@@ -63,7 +68,74 @@ def _stat(x: NDArray[np.float64], how: str) -> float | None:
     raise ValueError(f"unknown statistic {how!r}")
 
 
-def summarize(samples: RunSamples, *, robot: Robot | None = None) -> dict[str, Any]:
+def timing_summary(samples: RunSamples, *, period_s: float | None = None) -> dict[str, Any]:
+    """How well the loop kept the run's clock.
+
+    Sample times sit on the loop's slot grid ``k * period`` (a late cycle skips slots, it never
+    stretches the run), so a gap of ``m`` periods between two samples is ``m - 1`` missed cycles.
+
+    Args:
+        samples: The run's samples (``lateness`` column, s, when the controller recorded it).
+        period_s: The loop period, s (default: the smallest sample interval).
+
+    Returns:
+        ``period_s``, ``missed_cycles``, ``missed_fraction`` (of the slots the run spanned),
+        ``lateness_max_s`` and ``lateness_p99_s`` (None without a lateness column),
+        ``degraded`` (past :data:`TIMING_MAX_MISSED_FRACTION` or :data:`TIMING_MAX_LATE_S`) and
+        the two thresholds.
+    """
+    t = samples.t_s
+    n = len(samples)
+    d = np.diff(t)
+    if period_s is None:  # samples sit on the slot grid: the smallest gap is one period
+        period_s = float(np.min(d[d > 0])) if np.any(d > 0) else None
+    missed = 0
+    if period_s and n:
+        # Slots skipped before the first recorded sample count too (t = 0 is the first slot).
+        missed = int(np.rint(max(0.0, float(t[0])) / period_s))
+        missed += int(np.sum(np.maximum(np.rint(d / period_s).astype(np.int64) - 1, 0)))
+    slots = n + missed
+    late_max = late_p99 = None
+    if "lateness" in samples:
+        late = samples["lateness"]
+        late = late[np.isfinite(late)]
+        if late.size:
+            late_max = float(np.max(late))
+            late_p99 = float(np.percentile(late, 99.0))
+    fraction = missed / slots if slots else 0.0
+    degraded = fraction > TIMING_MAX_MISSED_FRACTION or (
+        late_max is not None and late_max > TIMING_MAX_LATE_S
+    )
+    return {
+        "period_s": period_s,
+        "missed_cycles": missed,
+        "missed_fraction": fraction,
+        "lateness_max_s": late_max,
+        "lateness_p99_s": late_p99,
+        "degraded": bool(degraded),
+        "max_missed_fraction": TIMING_MAX_MISSED_FRACTION,
+        "max_lateness_s": TIMING_MAX_LATE_S,
+    }
+
+
+def timing_warning(run_id: int, summary: dict[str, Any] | None) -> str | None:
+    """A sentence naming what degraded in a run's timing, or None if it kept its clock."""
+    timing = (summary or {}).get("timing")
+    if not isinstance(timing, dict) or not timing.get("degraded"):
+        return None
+    late = timing.get("lateness_max_s")
+    late_txt = "unknown" if late is None else f"{1e3 * late:.1f} ms"
+    return (
+        f"run {run_id}: the control loop missed {timing['missed_cycles']} cycles "
+        f"({100 * timing['missed_fraction']:.2f} % of its slots, allowed "
+        f"{100 * TIMING_MAX_MISSED_FRACTION:g} %) and woke up to {late_txt} late (allowed "
+        f"{1e3 * TIMING_MAX_LATE_S:g} ms): its torques and wrench are not those of the plan"
+    )
+
+
+def summarize(
+    samples: RunSamples, *, robot: Robot | None = None, period_s: float | None = None
+) -> dict[str, Any]:
     """Summary of one run's samples.
 
     Args:
@@ -71,6 +143,7 @@ def summarize(samples: RunSamples, *, robot: Robot | None = None) -> dict[str, A
             missing column groups give None metrics).
         robot: Robot model for the task-space error (only its geometry matters); without it, or
             if its joints do not match the samples', the ``task_error_*`` metrics are None.
+        period_s: The loop period, s, for :func:`timing_summary` (default: from the samples).
 
     Returns:
         JSON-ready dict: ``n_samples``, ``duration_s`` (last minus first sample time),
@@ -79,7 +152,7 @@ def summarize(samples: RunSamples, *, robot: Robot | None = None) -> dict[str, A
         ``tracking_rms_rad``, ``tracking_max_abs_rad``; per-axis dicts ``force_mean_abs_N``,
         ``force_max_abs_N`` (Fx, Fy, Fz) and ``moment_mean_abs_N_m``, ``moment_max_abs_N_m``
         (Mx, My, Mz); scalars ``task_error_mean_mm``, ``task_error_rms_mm``,
-        ``task_error_max_mm``.
+        ``task_error_max_mm``; ``timing`` (:func:`timing_summary`).
     """
     joints = samples.joint_names
     n = len(samples)
@@ -105,6 +178,7 @@ def summarize(samples: RunSamples, *, robot: Robot | None = None) -> dict[str, A
     dist_mm = _task_error_mm(q, q_goal, joints, robot)
     for key, how in zip(TASK_METRICS, ("mean_abs", "rms", "max_abs"), strict=True):
         out[key] = None if dist_mm is None else _stat(dist_mm, how)
+    out["timing"] = timing_summary(samples, period_s=period_s)
     return out
 
 

@@ -154,12 +154,16 @@ class RunExecutor:
         self.clock = 0.0  # phase time, s
         self._move: JointMove | None = None
         self.recording = False
+        #: Slots since recording began: the recorded sample time is ``sample_index * period``.
+        self.sample_index = -1
 
     def begin(self, q_goal: Array) -> None:
         """Start from the goal ``q_goal`` ``(n,)`` rad: approach the first sample if needed."""
         if np.max(np.abs(np.asarray(q_goal) - self.q[0])) > APPROACH_TOL_RAD:
             self._start_move("approach", np.asarray(q_goal, dtype=float))
         self.recording = self.phase == "trajectory"
+        if self.recording:
+            self.clock = -self.period_s  # the first cycle's goal is the first sample
 
     # ------------------------------------------------------------------------- commands
     def pause(self) -> None:
@@ -212,8 +216,22 @@ class RunExecutor:
         f = x - k
         return (1.0 - f) * self.q[k] + f * self.q[k + 1]
 
-    def update(self, goal_prev: Array) -> Array:
-        """Advance one period and return the goal ``(n,)`` rad of this cycle."""
+    def update(self, goal_prev: Array, *, ticks: int = 1) -> Array:
+        """Advance ``ticks`` periods and return the goal ``(n,)`` rad of this cycle.
+
+        ``ticks`` > 1 after the loop skipped slots: the run clock follows the loop's slot
+        clock, so a late cycle skips samples instead of stretching the run.
+        """
+        goal = goal_prev
+        for _ in range(max(1, int(ticks))):
+            if self.finished:
+                break
+            goal = self._step(goal)
+            if self.recording:
+                self.sample_index += 1
+        return goal
+
+    def _step(self, goal_prev: Array) -> Array:
         if self.finished:
             return goal_prev.copy()
         step = self.period_s / self.ramp_s if self.ramp_s > 0.0 else 1.0
@@ -249,7 +267,7 @@ class RunExecutor:
         if self.status == "completed":
             return 1.0
         done = self.repetition - 1
-        in_rep = self.clock if self.phase == "trajectory" else 0.0
+        in_rep = max(0.0, self.clock) if self.phase == "trajectory" else 0.0
         total = self.duration_s * self.repetitions
         return float(min(1.0, (done * self.duration_s + in_rep) / total)) if total > 0 else 1.0
 

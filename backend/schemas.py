@@ -7,17 +7,27 @@ robot's order: ``joint_names`` for joint values, ``pose_axes`` for poses (``GET 
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
+from fastapi import Path
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from forbal_core.programs import MAX_WAYPOINTS
+from forbal_core.trajectory import EndTangents, TimeLaw
 
 Space = Literal["task", "joint"]
 JogSpace = Literal["joint", "cartesian"]
 CounterMassConfig = str | dict[str, float]
 
 _NAME = Field(min_length=1, max_length=500)
+
+#: Largest id SQLite stores (a signed 64-bit integer): a larger one cannot name anything.
+MAX_ID = 2**63 - 1
+#: A stored object's id in a body or query: 1..2^63-1, else 422.
+Id = Annotated[int, Field(ge=1, le=MAX_ID)]
+#: A stored object's id in a URL path: outside 1..2^63-1 it names nothing, answered 404 like
+#: any unknown id (``backend.errors``).
+PathId = Annotated[int, Path(ge=1, le=MAX_ID)]
 
 
 class _Request(BaseModel):
@@ -137,13 +147,17 @@ class WaypointIn(_Request):
 
 
 class ProgramIn(_Request):
-    """A program as JSON (SI units). ``robot`` defaults to the server's robot variant."""
+    """A program as JSON (SI units). ``robot`` defaults to the server's robot variant;
+    ``time_law`` / ``end_tangents`` absent mean ``extend`` / ``estimated`` (as before they
+    existed); the authors' are ``keep-duration`` / ``zero``."""
 
     name: str = Field(min_length=1, max_length=500)
     robot: Literal["forbal2", "forbal5"] | None = None
     space: Space
     interpolation: Space | None = None
     accel_time_s: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
+    time_law: TimeLaw | None = None
+    end_tangents: EndTangents | None = None
     description: str = Field(default="", max_length=10_000)
     waypoints: list[WaypointIn] = Field(min_length=1, max_length=MAX_WAYPOINTS)
 
@@ -179,6 +193,8 @@ class ProgramOut(_Response):
     space: Space
     interpolation: Space
     accel_time_s: float | None
+    time_law: TimeLaw = Field(description="the time law planning uses (stored or the default)")
+    end_tangents: EndTangents = Field(description="the end tangents planning uses")
     description: str
     columns: list[str]
     n_waypoints: int
@@ -195,6 +211,8 @@ class RunParams(_Request):
 
     space: Space | None = Field(default=None, description="interpolation space (program's)")
     accel_time_s: float | None = Field(default=None, ge=0.0, le=60.0, allow_inf_nan=False)
+    time_law: TimeLaw | None = Field(default=None, description="override (program's)")
+    end_tangents: EndTangents | None = Field(default=None, description="override (program's)")
     dt_s: float = Field(default=0.01, ge=1e-4, le=1.0, allow_inf_nan=False)
     speed_scale: float = Field(default=1.0, ge=0.01, le=100.0, allow_inf_nan=False)
     repetitions: int = Field(default=1, ge=1, le=1000)
@@ -208,13 +226,13 @@ class RunParams(_Request):
 class RunRequest(RunParams):
     """Start a run of a stored program."""
 
-    program_id: int = Field(ge=1)
+    program_id: Id
 
 
 class PlanRequest(RunParams):
     """Plan without moving: a stored program (``program_id``) or an inline ``program``."""
 
-    program_id: int | None = Field(default=None, ge=1)
+    program_id: Id | None = None
     program: ProgramIn | None = None
     max_points: int = Field(default=500, ge=2, le=20_000, description="decimation of arrays")
 
@@ -263,6 +281,7 @@ class CompareOut(_Response):
     a: RunOut
     b: RunOut
     reduction_percent: dict[str, Any]
+    timing_warnings: list[str] = []
 
 
 # ----------------------------------------------------------------------------- info
@@ -280,6 +299,11 @@ class HealthOut(_Response):
     faults: list[dict[str, Any]]
     settings: dict[str, Any]
     recorder: dict[str, Any]
+    controller: dict[str, Any] = Field(
+        default_factory=dict,
+        description="the control process: alive, pid, adopted, restarts, exit, state_age_s, "
+        "stalled",
+    )
     stream_clients: list[dict[str, Any]] = Field(
         description="per /ws/state client: id, rate_hz, sent, skipped (latest value wins), last_seq"
     )
@@ -335,6 +359,12 @@ class DriverOut(_Response):
     fast_sync_read: bool | None
     watchdog_ms: int | None = Field(description="Bus Watchdog while torque is on (0: off)")
     servos: list[DriverServoOut]
+    realtime: dict[str, Any] | None = Field(
+        default=None,
+        description="scheduling the control loop thread got from the OS: policy "
+        "(SCHED_FIFO, nice or SCHED_OTHER), priority, nice, error (why it was refused)",
+    )
+    control_pid: int | None = Field(default=None, description="pid of the control process")
     notes: list[str] = Field(
         description="what the operator should know from the last connect (latency timer with "
         "its fix, rewritten EEPROM items, clamped gains, Fast Sync Read decision)"

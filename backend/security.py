@@ -11,6 +11,13 @@
   expires ``lease_timeout_s`` after the last renewal (``POST /api/control/renew``, or any command
   the holder sends); ``takeover=true`` takes it from the holder; everyone else gets 403 naming the
   holder. Program and run-record edits need the token, not the lease.
+* **Client identity.** A client *is* the lease id it holds: a secret (192 random bits) that only
+  the acquire answer carries and ``GET /api/control`` never shows. Name and address are labels
+  for people (shown to every viewer, and one token is shared by every operator), so they prove
+  nothing: an ``acquire`` with the holder's name but without its lease id is another client's,
+  refused like any other (or, with ``takeover``, given a *new* id). The holder re-acquiring with
+  its lease id in ``X-Forbal-Lease`` gets the same lease renewed. The lease is not tied to the
+  address either (a console behind NAT or a proxy may change it; the secret is what counts).
 * **E-stop** needs no lease: any client with the token may stop the arm, and so may any client
   connecting from the loopback interface even without the token (safety first: whoever stands at
   the robot's PC can always stop it).
@@ -111,11 +118,20 @@ class ControlLeases:
             f"(lease expires in {max(0.0, self.expires_in_s(lease)):.1f} s)"
         )
 
-    def acquire(self, client_name: str, client_host: str, *, takeover: bool = False) -> Lease:
+    def acquire(
+        self,
+        client_name: str,
+        client_host: str,
+        *,
+        takeover: bool = False,
+        lease_id: str | None = None,
+    ) -> Lease:
         """Take control.
 
-        A client that already holds the lease (same name and host) gets it renewed with the same
-        id, so a reconnecting console does not need ``takeover``.
+        A client is identified by the lease id it holds, nothing else: the holder re-acquiring
+        with its current ``lease_id`` gets it renewed (same id). Name and address are labels
+        anyone can see and copy, so a client that merely gives the holder's name is another
+        client: refused, or with ``takeover`` given a new lease (the holder's id becomes void).
 
         Raises:
             AccessDenied: Another client holds it and ``takeover`` is false.
@@ -125,12 +141,18 @@ class ControlLeases:
         with self._lock:
             held = self._current()
             now = self._clock()
+            if held is not None and lease_id and hmac.compare_digest(held.id, lease_id):
+                self._lease = replace(held, client_name=name, expires_at=now + self.timeout_s)
+                return self._lease
             if held is not None and not takeover:
-                if held.client_name == name and held.client_host == client_host:
-                    self._lease = replace(held, expires_at=now + self.timeout_s)
-                    return self._lease
                 raise AccessDenied(
-                    f"control is held by {self.describe(held)}; ask for takeover=true to take it",
+                    f"control is held by {self.describe(held)}; ask for takeover=true to take it"
+                    + (
+                        f" (the holder proves itself with its lease id in {LEASE_HEADER}, not "
+                        "by its name)"
+                        if held.client_name == name
+                        else ""
+                    ),
                     value=name,
                     allowed=held.client_name,
                     where="control",

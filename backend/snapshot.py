@@ -240,6 +240,11 @@ class StateSnapshot:
         loop: Loop timing.
         estop_by: Who pressed e-stop (the client's name and address) while in ``estop``,
             else None.
+        t_read: When the driver state behind ``q``, ``qd``, ``tau_measured`` and the servo
+            values was read, s on the clock of ``t``; NaN before the first read.
+        age_s: How old that state was when the snapshot was published, s.
+        stale: True when this cycle could not read the driver (a failing bus in fault or
+            e-stop): the measured values are the last ones read, ``age_s`` old.
     """
 
     robot: str
@@ -268,6 +273,9 @@ class StateSnapshot:
     motion: MotionInfo | None = None
     faults: tuple[Fault, ...] = field(default_factory=tuple)
     estop_by: str | None = None
+    t_read: float = math.nan
+    age_s: float = math.nan
+    stale: bool = True
 
     def wrench_dict(self) -> dict[str, float]:
         """The wrench by component name ``{Fx, Fy, Fz, Mx, My, Mz}``."""
@@ -281,6 +289,9 @@ class StateSnapshot:
             "joint_names": list(self.joint_names),
             "pose_axes": list(self.pose_axes),
             "t": _num(self.t),
+            "t_read": _num(self.t_read),
+            "age_s": _num(self.age_s),
+            "stale": self.stale,
             "seq": self.seq,
             "mode": str(self.mode),
             "q": _nums(self.q),

@@ -64,9 +64,11 @@ class Store(ProgramsMixin, RunsMixin):
         recover: Mark runs left ``running``/``paused`` by a crashed process as ``aborted``. Only the
             process that owns the robot should do this, once at start-up: a second process that
             opened the file with ``recover=True`` during a run would abort that run.
+        summarize: Summarise the recovered runs at once (the control process leaves that to
+            the web process's summarizer).
     """
 
-    def __init__(self, path: Path, *, recover: bool = True) -> None:
+    def __init__(self, path: Path, *, recover: bool = True, summarize: bool = True) -> None:
         path = Path(path)
         if path.is_dir() or not path.suffix:  # a data directory (created if missing)
             path = path / DB_FILENAME
@@ -77,7 +79,7 @@ class Store(ProgramsMixin, RunsMixin):
         self._conn = connect(path, check_same_thread=False)
         try:
             ensure_schema(self._conn)
-            self.recovered_run_ids: list[int] = self._recover() if recover else []
+            self.recovered_run_ids: list[int] = self._recover(summarize) if recover else []
         except BaseException:
             self._conn.close()
             raise
@@ -107,7 +109,7 @@ class Store(ProgramsMixin, RunsMixin):
         with self._lock:
             return int(self._conn.execute("SELECT MAX(version) FROM schema_version").fetchone()[0])
 
-    def _recover(self) -> list[int]:
+    def _recover(self, summarize: bool = True) -> list[int]:
         with self._lock:
             ids = [
                 int(r[0])
@@ -123,5 +125,6 @@ class Store(ProgramsMixin, RunsMixin):
             self.set_run_status(
                 run_id, "aborted", error="the process ended during the run (recovered at start-up)"
             )
-            self.summarize_run(run_id)
+            if summarize:
+                self.summarize_run(run_id)
         return ids

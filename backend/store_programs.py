@@ -145,8 +145,14 @@ def _clean_program(program: Program) -> Program:
 
 
 def _program_fields(p: Program) -> tuple[Any, ...]:
-    # json writes floats with repr, so every waypoint value reads back bit for bit.
-    waypoints = json.dumps({"t_s": list(p.t_s), "values": [list(r) for r in p.values]})
+    # json writes floats with repr, so every waypoint value reads back bit for bit. The time law
+    # and end tangents ride in the same JSON (absent = None, as in rows written before them).
+    blob: dict[str, Any] = {"t_s": list(p.t_s), "values": [list(r) for r in p.values]}
+    if p.time_law is not None:
+        blob["time_law"] = p.time_law
+    if p.end_tangents is not None:
+        blob["end_tangents"] = p.end_tangents
+    waypoints = json.dumps(blob)
     return (
         p.name,
         p.robot,
@@ -169,6 +175,8 @@ def _program_from_row(r: Sequence[Any]) -> StoredProgram:
             values=tuple(tuple(v) for v in w["values"]),
             interpolation=r[4],
             accel_time_s=r[5],
+            time_law=w.get("time_law"),
+            end_tangents=w.get("end_tangents"),
             description=r[6],
         )
     except (ValueError, KeyError, TypeError, ForbalError) as exc:

@@ -200,6 +200,16 @@ class RunsMixin:
             self._status(c, run_id)
             c.execute("UPDATE runs SET summary = ? WHERE id = ?", (text, run_id))
 
+    def unsummarized_run_ids(self) -> list[int]:
+        """Ended runs without a summary yet (oldest first)."""
+        marks = ",".join("?" * len(TERMINAL_STATUSES))
+        with self._lock:
+            rows = self._conn.execute(
+                f"SELECT id FROM runs WHERE summary IS NULL AND status IN ({marks}) ORDER BY id",
+                tuple(sorted(TERMINAL_STATUSES)),
+            ).fetchall()
+        return [int(r[0]) for r in rows]
+
     def get_run(self, run_id: int) -> StoredRun:
         """One run. Raises :class:`NotFoundError` for an unknown id."""
         with self._lock:
@@ -268,7 +278,9 @@ class RunsMixin:
             run = self.get_run(run_id)
             if robot is None:
                 robot = _load_robot_or_none(run.robot)
-            summary = summarize(self.samples(run_id), robot=robot)
+            rate = run.params.get("rate_hz") if isinstance(run.params, dict) else None
+            period = 1.0 / float(rate) if isinstance(rate, (int, float)) and rate > 0 else None
+            summary = summarize(self.samples(run_id), robot=robot, period_s=period)
             self.set_run_summary(run_id, summary)
         except (ForbalError, sqlite3.Error, ValueError) as exc:
             log.error("run %d: summary not stored: %s", run_id, exc)

@@ -16,11 +16,16 @@ Figures go to ``docs/controller.md`` (measured on the shared 2-core machine).
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import tempfile
+import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
+from backend.control.channel import StateWriter
 from backend.controller import Controller
 from backend.looptiming import LoopMeter
 from backend.safety import check_state
@@ -82,6 +87,8 @@ def cycle_costs(name: str, n: int = 300) -> dict[str, float]:
         return (time.perf_counter() - t0) / n * 1e6
 
     goal = ctrl._goal
+    snap = ctrl._build_snapshot(0.0)
+    writer, pipe_send = _ipc_parts()
     return {
         "whole cycle": tm(lambda: ctrl._cycle(0.0, 0)),
         "driver read_state": tm(sim.read_state),
@@ -96,12 +103,30 @@ def cycle_costs(name: str, n: int = 300) -> dict[str, float]:
         "fk (pose)": tm(lambda: fk(robot, goal)),
         "snapshot build": tm(lambda: ctrl._build_snapshot(0.0)),
         "snapshot to_json (once per snapshot)": tm(lambda: ctrl._build_snapshot(0.0).to_json()),
+        "state channel publish (control process)": tm(lambda: writer.publish(snap)),
+        "pipe send (the alternative; blocks when full)": tm(lambda: pipe_send(snap)),
         "inverse dynamics alone": tm(
             lambda: ctrl.estimator.model.inverse_dynamics(
                 st.q_rad, st.qd_rad_s, np.zeros(len(goal))
             )
         ),
     }
+
+
+def _ipc_parts() -> tuple[StateWriter, Callable[[object], None]]:
+    """A state channel and a pipe whose far end a thread drains (what a pipe would need)."""
+    writer = StateWriter(Path(tempfile.mkdtemp()) / "state")
+    rx, tx = multiprocessing.Pipe(duplex=False)
+
+    def drain() -> None:
+        try:
+            while True:
+                rx.recv()
+        except (EOFError, OSError):
+            return
+
+    threading.Thread(target=drain, daemon=True).start()
+    return writer, tx.send
 
 
 def main() -> None:

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+from pydantic import ValidationError
 
 from forbal_core.balance import BalanceResiduals, balance_residuals, paper_counter_masses
 from forbal_core.balance_design import (
@@ -41,6 +42,10 @@ from forbal_core.robot import Body, Inertia, Robot, rpy_matrix
 DEFAULT_PAYLOAD_BODY = {"forbal2": "ee", "forbal5": "implement"}
 #: Side of the cube whose inertia is assumed for a new body without one, m.
 CUBE_SIDE_M = 0.03
+#: Heaviest body the robot model accepts (``Body.mass_kg``'s bound), kg.
+MAX_BODY_MASS_KG = float(
+    next(m.le for m in Body.model_fields["mass_kg"].metadata if hasattr(m, "le"))
+)
 
 
 @dataclass(frozen=True)
@@ -66,12 +71,17 @@ def payload_body(robot: Robot, payload: Payload) -> tuple[str, Body]:
     """The body name and :class:`~forbal_core.robot.Body` the payload becomes.
 
     Raises:
-        BalanceError: A negative mass or a CoM that is not 3 finite numbers.
+        BalanceError: A mass outside [0, 50] kg (the robot model's range for a body), a CoM
+            that is not 3 finite numbers, or an inertia that is not a real body's.
     """
     com = np.asarray(payload.com_m, dtype=float)
-    if not (np.isfinite(payload.mass_kg) and payload.mass_kg >= 0.0):
+    if not (np.isfinite(payload.mass_kg) and 0.0 <= payload.mass_kg <= MAX_BODY_MASS_KG):
         raise BalanceError(
-            f"payload mass {payload.mass_kg} kg must be >= 0", value=payload.mass_kg, allowed=">= 0"
+            f"payload mass {payload.mass_kg} kg must be >= 0 and <= {MAX_BODY_MASS_KG:g} kg "
+            "(the robot model's range for a body)",
+            value=payload.mass_kg,
+            allowed=(0.0, MAX_BODY_MASS_KG),
+            where="mass_kg",
         )
     if com.shape != (3,) or not np.all(np.isfinite(com)):
         raise BalanceError(
@@ -83,7 +93,15 @@ def payload_body(robot: Robot, payload: Payload) -> tuple[str, Body]:
     inertia: Inertia
     rpy = [0.0, 0.0, 0.0]
     if payload.inertia_kg_m2 is not None:
-        inertia = Inertia.model_validate([float(v) for v in payload.inertia_kg_m2])
+        try:
+            inertia = Inertia.model_validate([float(v) for v in payload.inertia_kg_m2])
+        except ValidationError as exc:
+            msg = str(exc.errors()[0]["msg"]).removeprefix("Value error, ")
+            raise BalanceError(
+                f"payload inertia {list(payload.inertia_kg_m2)} kg m^2: {msg}",
+                value=list(payload.inertia_kg_m2),
+                where="inertia_kg_m2",
+            ) from None
     elif old is not None and old.mass_kg > 0.0:
         # The old body's tensor (and its data frame) scaled by mass: same shape, other material.
         inertia = old.inertia_kg_m2.scaled(payload.mass_kg / old.mass_kg)

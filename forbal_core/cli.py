@@ -15,13 +15,24 @@ from collections.abc import Sequence
 from forbal_core.errors import ForbalError
 
 #: Library subcommands (modules in ``forbal_core.commands``), in the order ``--help`` lists them.
-COMMANDS = ("balance", "workspace", "plan", "experiment", "report", "advise", "emulate")
+COMMANDS = (
+    "balance",
+    "workspace",
+    "plan",
+    "experiment",
+    "report",
+    "advise",
+    "emulate",
+    "robot",
+    "servos",
+)
 
 #: Every command name -> the module that registers it. The application commands live in the
 #: service packages; forbal_core must not depend on them, so they are imported only here, and
 #: skipped in an installation without them.
 COMMAND_MODULES: dict[str, str] = {
     **{name: f"forbal_core.commands.{name}" for name in COMMANDS},
+    "emulate-ft": "forbal_core.commands.emulate_ft",
     "serve": "backend.cli_serve",
     "console": "frontend.cli_console",
     "up": "frontend.cli_console",

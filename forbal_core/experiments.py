@@ -40,7 +40,7 @@ from forbal_core.experiments_spec import (
     paper_experiment,
     parse_experiment,
 )
-from forbal_core.paper_trajectories import load_paper_trajectory, parse_paper_name
+from forbal_core.paper_trajectories import load_paper_trajectory, parse_paper_spec
 from forbal_core.programs import Program, validate_program
 from forbal_core.programs_io import load_program, parse_program
 from forbal_core.robot import BUILTIN_ROBOTS, Robot, load_robot
@@ -160,8 +160,8 @@ def resolve_masses(robot: Robot, config: ConfigurationSpec) -> dict[str, float]:
 
 def _load_program(ps: ProgramSpec, base_dir: Path | None) -> tuple[Program, tuple[str, int] | None]:
     if ps.paper is not None:
-        variant, number = parse_paper_name(ps.paper)
-        return load_paper_trajectory(variant, number), (variant, number)
+        variant, number, reading = parse_paper_spec(ps.paper)
+        return load_paper_trajectory(variant, number, reading=reading), (variant, number)
     if ps.file is not None:
         path = Path(ps.file)
         if not path.is_absolute() and base_dir is not None:

@@ -163,9 +163,9 @@ def frame_motion(
     angd = {"a11": -Jd["q11"], "a21": Jd["q21"]}
     angdd = {"a11": -Jdd["q11"], "a21": Jdd["q21"]}
     if robot.is_spatial:
-        ang["am"] = J["q3"] - J["q11"]
-        angd["am"] = Jd["q3"] - Jd["q11"]
-        angdd["am"] = Jdd["q3"] - Jdd["q11"]
+        ang["am"] = -J["q11"] - J["q3"]
+        angd["am"] = -Jd["q11"] - Jd["q3"]
+        angdd["am"] = -Jdd["q11"] - Jdd["q3"]
 
     def point(terms: list[tuple[float, str]], offset: Array) -> tuple[Array, Array, Array]:
         """Origin = offset + sum(L * u(angle)) with its velocity and acceleration in B."""
@@ -207,10 +207,10 @@ def frame_motion(
         a = am_ + _cross(alm, r) + _cross(wm, _cross(wm, r))
         zm = Rm[..., :, 2]
         q4d, q4dd = Jd["q4"][..., None], Jdd["q4"][..., None]
-        w = wm - q4d * zm
+        w = wm + q4d * zm
         zm_dot = _cross(wm, zm)
-        al = alm - q4dd * zm - q4d * zm_dot
-        R = Rm @ rot_z(-J["q4"])
+        al = alm + q4dd * zm + q4d * zm_dot
+        R = Rm @ rot_z(J["q4"])
         local["implement"] = (R, p, v, w, a, al)
 
     eye = np.broadcast_to(np.eye(3), (*shape, 3, 3)).copy()

@@ -264,14 +264,14 @@ def fk(robot: Robot, q: ArrayLike) -> Array:
         return np.stack([X, Z], axis=-1)
     mx, _, mz = g.implement_offset_m
     Y = g.implement_y_m
-    am = q[..., 3] - q[..., 1]
+    am = -q[..., 1] - q[..., 3]
     ca, sa = np.cos(am), np.sin(am)
     X = X + mx * ca - mz * sa
     Z = Z + mx * sa + mz * ca
     q0 = q[..., 0]
     c0, s0 = np.cos(q0), np.sin(q0)
     return np.stack(
-        [X * c0 - Y * s0, X * s0 + Y * c0, Z, wrap_angle(am), wrap_angle(q0 - q[..., 4])],
+        [X * c0 - Y * s0, X * s0 + Y * c0, Z, wrap_angle(am), wrap_angle(q0 + q[..., 4])],
         axis=-1,
     )
 
@@ -294,18 +294,18 @@ def jacobian(robot: Robot, q: ArrayLike) -> Array:
     pbx = g.base_point_m[0]
     mx, _, mz = g.implement_offset_m
     Y = g.implement_y_m
-    am = q[..., 3] - q[..., 1]
+    am = -q[..., 1] - q[..., 3]
     ca, sa = np.cos(am), np.sin(am)
     ox, oz = mx * ca - mz * sa, mx * sa + mz * ca  # pitched implement offset
     X = pbx + l * np.cos(a21) + L * np.cos(a11) + ox
-    dX3, dZ3 = -oz, ox
+    dX3, dZ3 = oz, -ox  # d(offset)/dq3, with d(pitch)/dq3 = -1
     c0, s0 = np.cos(q[..., 0]), np.sin(q[..., 0])
     J = np.zeros((*q.shape[:-1], 5, 5))
     J[..., 0, 0], J[..., 1, 0] = -X * s0 - Y * c0, X * c0 - Y * s0
-    for k, (dX, dZ) in ((1, (dX11 - dX3, dZ11 - dZ3)), (2, (dX21, dZ21)), (3, (dX3, dZ3))):
+    for k, (dX, dZ) in ((1, (dX11 + dX3, dZ11 + dZ3)), (2, (dX21, dZ21)), (3, (dX3, dZ3))):
         J[..., 0, k], J[..., 1, k], J[..., 2, k] = dX * c0, dX * s0, dZ
-    J[..., 3, 1], J[..., 3, 3] = -1.0, 1.0
-    J[..., 4, 0], J[..., 4, 4] = 1.0, -1.0
+    J[..., 3, 1], J[..., 3, 3] = -1.0, -1.0
+    J[..., 4, 0], J[..., 4, 4] = 1.0, 1.0
     return J
 
 
@@ -320,26 +320,38 @@ def passive_joints(robot: Robot, q: ArrayLike) -> Array:
 def joint_positions(robot: Robot, q: ArrayLike) -> dict[str, Array]:
     """Positions of every joint for drawing, from :func:`forbal_core.frames.frame_motion`.
 
+    The links sit in two planes (``geometry.joint_y_m``) and p_c in a third, so a joint shaft
+    has one point per plane it passes through.
+
     Returns:
-        ``{name: (..., 3) m in O}`` for ``p_b`` (joints 11 and 21), ``j12`` (joint 12, end of
-        link 11), ``j22`` (joint 22, end of link 21), ``p_c`` (closed-loop point), ``p_e`` (tool
-        point / joint 3) and, on Forbal-5, ``joint4`` (the implement point).
+        ``{name: (..., 3) m in O}`` for ``p_b`` (joint 11, plane of links 11/12), ``p_b21``
+        (joint 21, plane of links 21/22), ``j12`` (joint 12, end of link 11), ``j22`` (joint 22,
+        end of link 21), ``p_c`` (closed-loop point, the ``ee`` frame origin), ``p_c12`` and
+        ``p_c22`` (the closing joint where it meets link 12 / link 22), ``p_e`` (tool point /
+        joint 3) and, on Forbal-5, ``joint4`` (the implement point).
     """
     q = _as_array(robot, q, robot.n_joints, "q")
     f = frame_motion(robot, q)
+    g = robot.geometry
+    l = g.link_length_m
+
+    def along(frame: str, x: float, y: float = 0.0) -> Array:
+        return f[frame].p + np.einsum("...ij,j->...i", f[frame].R, np.array([x, y, 0.0]))
+
     out = {
         "p_b": f["link11"].p,
+        "p_b21": f["link21"].p,
         "j12": f["link12"].p,
         "j22": f["link22"].p,
         "p_c": f["ee"].p,
+        "p_c12": along("link12", l),
+        "p_c22": along("link22", l),
     }
     if robot.is_spatial:
         out["p_e"] = f["motor"].p
         out["joint4"] = f["implement"].p
     else:
-        g = robot.geometry
-        tool = np.array([g.tool_extension_m, g.tool_y_offset_m, 0.0])
-        out["p_e"] = f["ee"].p + np.einsum("...ij,j->...i", f["ee"].R, tool)
+        out["p_e"] = along("ee", g.tool_extension_m, g.tool_y_offset_m)
     return out
 
 
@@ -438,8 +450,8 @@ def _ik5_chunk(
     rr, inreach = _planar_ik(dx, dz, l, L, q11, q21)
     r[:] = rr
     q[:, 0] = q0
-    q[:, 3] = wrap_angle(q11 + pitch)
-    q[:, 4] = wrap_angle(q0 - yaw)
+    q[:, 3] = wrap_angle(-q11 - pitch)  # the authors' q21 - q22 - pitch
+    q[:, 4] = wrap_angle(yaw - q0)
     # Closer to the mount axis than the side offset: no mount angle puts the point there.
     inreach &= beside >= -REACH_TOL_M
     on_axis = rho < max(AXIS_TOL_M, abs(y4))

@@ -2,9 +2,10 @@
 
 A program is a list of time-stamped waypoints for one robot variant, either poses (task space,
 ``robot.pose_axes``) or joint angles (joint space, ``robot.joint_names``), in SI units, plus the
-space to interpolate in and optionally the speed law's acceleration time. The constructor checks
-the same rules as the file parsers; :func:`check_program` and :func:`validate_program` plan it on
-a robot. Files are read and written by :mod:`forbal_core.programs_io`, in CSV
+space to interpolate in and optionally the speed law's acceleration time, time law
+(``keep-duration`` or ``extend``) and end tangents (``zero`` or ``estimated``). The constructor
+checks the same rules as the file parsers; :func:`check_program` and :func:`validate_program`
+plan it on a robot. Files are read and written by :mod:`forbal_core.programs_io`, in CSV
 (:mod:`forbal_core.programs_csv`) or JSON (:mod:`forbal_core.programs_json`); the names and
 units of their columns (``t_s``, ``t_ms``, ``x_mm``, ``pitch_deg``, ``q11_rad``, ...) are in
 :mod:`forbal_core.programs_columns`. The formats and every error rule are in
@@ -29,9 +30,15 @@ from forbal_core.programs_columns import columns_for
 from forbal_core.robot import JOINTS, Robot, Variant
 from forbal_core.trajectory import (
     ACCEL_RANGE_S,
+    DEFAULT_END_TANGENTS,
+    DEFAULT_TIME_LAW,
+    END_TANGENTS,
     SPACES,
+    TIME_LAWS,
+    EndTangents,
     Space,
     TangentMethod,
+    TimeLaw,
     Trajectory,
     TrajectoryCheck,
     Waypoints,
@@ -105,6 +112,17 @@ def check_times(times: list[float] | tuple[float, ...], where: Callable[[int], s
             )
 
 
+def check_choice(value: object, allowed: tuple[str, ...], where: str) -> None:
+    """``value`` must be one of ``allowed`` (``time_law``, ``end_tangents``...)."""
+    if value not in allowed:
+        raise ProgramFormatError(
+            f"{where} {value!r}: must be one of {list(allowed)}",
+            value=value,
+            allowed=list(allowed),
+            where=where,
+        )
+
+
 def check_accel_time(value: float, where: str) -> None:
     """The acceleration time must be finite and within the speed law's range."""
     lo, hi = ACCEL_RANGE_S
@@ -129,6 +147,11 @@ class Program:
         values: ``N`` rows of ``len(columns)`` values, m and rad.
         interpolation: Space to interpolate in (None means ``space``; normalised on creation).
         accel_time_s: Acceleration time of the speed law, s, or None for the default (0.5 s).
+        time_law: ``"keep-duration"`` (the motion lasts the program time T, the authors'),
+            ``"extend"`` (T + t_a), or None for the default (``"extend"``, as files written
+            before the field existed).
+        end_tangents: ``"zero"`` (the authors'), ``"estimated"``, or None for the default
+            (``"estimated"``).
         description: Free text.
         origin: Source rows and labels for error messages (ignored by ``==``).
     """
@@ -140,6 +163,8 @@ class Program:
     values: tuple[tuple[float, ...], ...]
     interpolation: Space | None = None
     accel_time_s: float | None = None
+    time_law: TimeLaw | None = None
+    end_tangents: EndTangents | None = None
     description: str = ""
     origin: ProgramOrigin | None = field(default=None, compare=False, repr=False)
 
@@ -194,6 +219,21 @@ class Program:
         if self.accel_time_s is not None:
             object.__setattr__(self, "accel_time_s", float(self.accel_time_s))
             check_accel_time(self.accel_time_s, "accel_time_s")
+        if self.time_law is not None:
+            check_choice(self.time_law, TIME_LAWS, "time_law")
+        if self.end_tangents is not None:
+            check_choice(self.end_tangents, END_TANGENTS, "end_tangents")
+        accel = DEFAULT_ACCEL_TIME_S if self.accel_time_s is None else self.accel_time_s
+        T = t[-1] - t[0]
+        if self.time_law == "keep-duration" and accel > 0.0 and not accel < T / 2.0:
+            raise ProgramFormatError(
+                f"accel_time_s = {accel:g} s: the keep-duration time law needs t_a < T/2 = "
+                f"{T / 2.0:g} s (program time T = {T:g} s); use a shorter acceleration time, "
+                "a longer program or time_law 'extend'",
+                value=accel,
+                allowed=f"< {T / 2.0:g}",
+                where="accel_time_s",
+            )
 
     # ------------------------------------------------------------------------------- views
     @property
@@ -210,6 +250,16 @@ class Program:
     def duration_s(self) -> float:
         """Program time T = last minus first waypoint time, s (before the speed law)."""
         return self.t_s[-1] - self.t_s[0]
+
+    @property
+    def planned_time_law(self) -> TimeLaw:
+        """The time law the program plans with (``time_law`` or the default)."""
+        return self.time_law or DEFAULT_TIME_LAW
+
+    @property
+    def planned_end_tangents(self) -> EndTangents:
+        """The end tangents the program plans with (``end_tangents`` or the default)."""
+        return self.end_tangents or DEFAULT_END_TANGENTS
 
     @property
     def waypoints(self) -> Waypoints:
@@ -243,10 +293,13 @@ def check_program(
     dt_s: float = 0.01,
     speed_scale: float = 1.0,
     tangents: TangentMethod = "catmull-rom",
+    time_law: TimeLaw | None = None,
+    end_tangents: EndTangents | None = None,
 ) -> TrajectoryCheck:
     """Plan ``program`` on ``robot`` and return every problem (see :func:`trajectory.check`).
 
-    ``space`` and ``accel_time_s`` override the program's own (default 0.5 s).
+    ``space``, ``accel_time_s``, ``time_law`` and ``end_tangents`` override the program's own
+    (defaults 0.5 s, ``"extend"``, ``"estimated"``).
 
     Raises:
         ProgramFormatError: The program is for another robot variant.
@@ -261,6 +314,8 @@ def check_program(
         dt_s=dt_s,
         speed_scale=speed_scale,
         tangents=tangents,
+        time_law=time_law or program.planned_time_law,
+        end_tangents=end_tangents or program.planned_end_tangents,
     )
 
 
@@ -294,6 +349,8 @@ def validate_program(
     dt_s: float = 0.01,
     speed_scale: float = 1.0,
     tangents: TangentMethod = "catmull-rom",
+    time_law: TimeLaw | None = None,
+    end_tangents: EndTangents | None = None,
 ) -> Trajectory:
     """Plan ``program`` on ``robot``, raising on the first problem (see :func:`check_program`).
 
@@ -310,6 +367,8 @@ def validate_program(
         dt_s=dt_s,
         speed_scale=speed_scale,
         tangents=tangents,
+        time_law=time_law,
+        end_tangents=end_tangents,
     )
     if result.problems:
         where, message = problem_location(program, result, 0)

@@ -1,9 +1,12 @@
 """CSV waypoint files: a header row of names (``t`` + pose axes or joint names, optional unit
 suffixes) and one waypoint per row.
 
-Rows are numbered as an editor shows them (the header is row 1); blank lines are skipped but
-counted. A CSV file holds only the table, so the interpolation space and the acceleration time
-come from the caller (command-line options) or default to the value space and 0.5 s.
+Rows are numbered as an editor shows them (the header is row 1 unless settings precede it);
+blank lines are skipped but counted. Before the header, lines starting with ``#`` are comments;
+those of the form ``# key: value`` with a key of :data:`SETTINGS` carry the planning settings
+(``# time_law: keep-duration``, ``# accel_time_s: 0.25``...). Settings the file does not give come
+from the caller (command-line options) or default to the value space, 0.5 s, ``extend`` and
+``estimated``.
 """
 
 from __future__ import annotations
@@ -15,7 +18,15 @@ import re
 from typing import cast
 
 from forbal_core.errors import ProgramFormatError
-from forbal_core.programs import MAX_WAYPOINTS, MIN_WAYPOINTS, Program, ProgramOrigin, check_times
+from forbal_core.programs import (
+    MAX_WAYPOINTS,
+    MIN_WAYPOINTS,
+    Program,
+    ProgramOrigin,
+    check_accel_time,
+    check_choice,
+    check_times,
+)
 from forbal_core.programs_columns import (
     UNITS,
     from_si,
@@ -26,8 +37,11 @@ from forbal_core.programs_columns import (
 )
 from forbal_core.programs_io import decode
 from forbal_core.robot import Robot, Variant
-from forbal_core.trajectory import Space
+from forbal_core.trajectory import END_TANGENTS, SPACES, TIME_LAWS, EndTangents, Space, TimeLaw
 
+#: Settings a CSV file may carry in ``# key: value`` lines before its header.
+SETTINGS = ("interpolation", "accel_time_s", "time_law", "end_tangents")
+_SETTING = re.compile(r"#\s*([a-z_]+)\s*:\s*(.*?)\s*")
 _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
 _NOT_FINITE = re.compile(r"[+-]?(nan|inf|infinity)", re.IGNORECASE)
 
@@ -82,6 +96,8 @@ def parse_csv(
     name: str = "program",
     interpolation: Space | None = None,
     accel_time_s: float | None = None,
+    time_law: TimeLaw | None = None,
+    end_tangents: EndTangents | None = None,
 ) -> Program:
     """Parse a CSV waypoint file.
 
@@ -89,8 +105,11 @@ def parse_csv(
         data: File content.
         robot: Expected robot or variant (None: inferred from the columns).
         name: Program name.
-        interpolation: Interpolation space (default: the value space).
-        accel_time_s: Acceleration time of the speed law (default: None = 0.5 s when planning).
+        interpolation: Interpolation space (default: the file's setting, else the value space).
+        accel_time_s: Acceleration time of the speed law (default: the file's setting, else
+            None = 0.5 s when planning).
+        time_law: Time law (default: the file's setting, else None = ``extend``).
+        end_tangents: End tangents (default: the file's setting, else None = ``estimated``).
 
     Raises:
         ProgramFormatError: See ``docs/waypoint-files.md`` for every rule; ``where`` is
@@ -106,11 +125,15 @@ def parse_csv(
     times: list[float] = []
     values: list[tuple[float, ...]] = []
     rows: list[int] = []
+    settings: dict[str, str] = {}
     try:
         for cells in reader:
             row = reader.line_num
             if not any(c.strip() for c in cells):
                 continue  # blank line
+            if header is None and cells[0].lstrip().startswith("#"):
+                _read_setting(",".join(cells).strip(), row, settings)
+                continue
             if header is None:
                 header, header_row = cells, row
 
@@ -170,16 +193,54 @@ def parse_csv(
     origin = ProgramOrigin(
         "csv", tuple(rows), time_label, tuple(cols.labels[i] for i in cols.index)
     )
+    interp = interpolation or settings.get("interpolation")
+    law = time_law or settings.get("time_law")
+    ends = end_tangents or settings.get("end_tangents")
+    accel = accel_time_s
+    if accel is None and "accel_time_s" in settings:
+        accel = float(settings["accel_time_s"])
     return Program(
         name=name,
         robot=cols.robot,
         space=cols.space,
         t_s=tuple(times),
         values=tuple(values),
-        interpolation=interpolation,
-        accel_time_s=accel_time_s,
+        interpolation=cast(Space | None, interp),
+        accel_time_s=accel,
+        time_law=cast(TimeLaw | None, law),
+        end_tangents=cast(EndTangents | None, ends),
         origin=origin,
     )
+
+
+def _read_setting(text: str, row: int, settings: dict[str, str]) -> None:
+    """A ``#`` line before the header: a ``# key: value`` setting, or a comment (ignored).
+
+    Raises:
+        ProgramFormatError: A ``key: value`` line with an unknown key, a key given twice or a
+            value the setting does not allow.
+    """
+    m = _SETTING.fullmatch(text)
+    if m is None:
+        return
+    key, value = m.group(1), m.group(2)
+    where = f"row {row}"
+    if key not in SETTINGS:
+        raise ProgramFormatError(
+            f"{where}: unknown setting {key!r}; allowed: {', '.join(SETTINGS)} "
+            "(a comment must not look like '# key: value')",
+            value=key,
+            allowed=list(SETTINGS),
+            where=where,
+        )
+    if key in settings:
+        raise ProgramFormatError(f"{where}: setting {key!r} given twice", value=key, where=where)
+    if key == "accel_time_s":
+        check_accel_time(parse_number(value, f"{where}, {key}"), f"{where}, {key}")
+    else:
+        allowed = {"interpolation": SPACES, "time_law": TIME_LAWS, "end_tangents": END_TANGENTS}
+        check_choice(value, allowed[key], f"{where}, {key}")
+    settings[key] = value
 
 
 def labels_for(program: Program, units: dict[str, str] | None) -> list[tuple[str, str]]:
@@ -210,13 +271,31 @@ def _num(value: float, unit: str) -> str:
     return repr(from_si(value, unit) if unit else value)
 
 
+def settings_lines(program: Program) -> list[str]:
+    """``# key: value`` lines of a program that names its time law or end tangents.
+
+    A program that names neither is written as a plain table, as before the settings existed.
+    """
+    if program.time_law is None and program.end_tangents is None:
+        return []
+    out = [f"# interpolation: {program.interpolation_space}"]
+    if program.accel_time_s is not None:
+        out.append(f"# accel_time_s: {program.accel_time_s!r}")
+    if program.time_law is not None:
+        out.append(f"# time_law: {program.time_law}")
+    if program.end_tangents is not None:
+        out.append(f"# end_tangents: {program.end_tangents}")
+    return out
+
+
 def write_csv(program: Program, *, units: dict[str, str] | None = None) -> str:
-    """The program as CSV text: header ``t,<columns>`` then one row per waypoint.
+    """The program as CSV text: settings lines (see :func:`settings_lines`), header
+    ``t,<columns>``, then one row per waypoint.
 
     Values are written with ``repr`` (shortest exact form), so SI files round-trip exactly.
     """
     labels = labels_for(program, units)
-    lines = [",".join(lab for lab, _ in labels)]
+    lines = [*settings_lines(program), ",".join(lab for lab, _ in labels)]
     for t, row in zip(program.t_s, program.values, strict=True):
         cells = [_num(t, labels[0][1])]
         cells += [_num(v, u) for v, (_, u) in zip(row, labels[1:], strict=True)]

@@ -16,7 +16,7 @@ from pathlib import Path
 from forbal_core.errors import ProgramFormatError
 from forbal_core.programs import FORMATS, Format, Program
 from forbal_core.robot import Robot, Variant
-from forbal_core.trajectory import Space
+from forbal_core.trajectory import EndTangents, Space, TimeLaw
 
 #: Largest waypoint file accepted, bytes (checked before decoding).
 MAX_FILE_BYTES = 5 * 1024 * 1024
@@ -61,6 +61,8 @@ def parse_program(
     name: str = "program",
     interpolation: Space | None = None,
     accel_time_s: float | None = None,
+    time_law: TimeLaw | None = None,
+    end_tangents: EndTangents | None = None,
 ) -> Program:
     """Parse a CSV or JSON waypoint file's content (no planning; see :func:`validate_program`).
 
@@ -70,8 +72,10 @@ def parse_program(
         robot: Expected robot (a :class:`Robot` or a variant name): columns or the JSON
             ``robot`` field must match it. None infers the variant (CSV) or trusts the file.
         name: Program name if the file gives none.
-        interpolation: CSV: the interpolation space (the file cannot say); JSON: an override.
-        accel_time_s: CSV: the acceleration time; JSON: an override.
+        interpolation: Overrides the file's interpolation space (CSV: its ``#`` setting).
+        accel_time_s: Overrides the file's acceleration time.
+        time_law: Overrides the file's time law (``keep-duration`` or ``extend``).
+        end_tangents: Overrides the file's end tangents (``zero`` or ``estimated``).
 
     Raises:
         ProgramFormatError: Naming row/column (or JSON path), value and rule.
@@ -80,11 +84,23 @@ def parse_program(
 
     if fmt == "csv":
         return programs_csv.parse_csv(
-            data, robot=robot, name=name, interpolation=interpolation, accel_time_s=accel_time_s
+            data,
+            robot=robot,
+            name=name,
+            interpolation=interpolation,
+            accel_time_s=accel_time_s,
+            time_law=time_law,
+            end_tangents=end_tangents,
         )
     if fmt == "json":
         return programs_json.parse_json(
-            data, robot=robot, name=name, interpolation=interpolation, accel_time_s=accel_time_s
+            data,
+            robot=robot,
+            name=name,
+            interpolation=interpolation,
+            accel_time_s=accel_time_s,
+            time_law=time_law,
+            end_tangents=end_tangents,
         )
     raise ProgramFormatError(
         f"format {fmt!r}: must be one of {list(FORMATS)}", value=fmt, allowed=list(FORMATS)
@@ -112,6 +128,8 @@ def load_program(
     robot: Robot | Variant | None = None,
     interpolation: Space | None = None,
     accel_time_s: float | None = None,
+    time_law: TimeLaw | None = None,
+    end_tangents: EndTangents | None = None,
 ) -> Program:
     """Read and parse a waypoint file (``.csv`` or ``.json``); the name is the file stem.
 
@@ -128,14 +146,23 @@ def load_program(
             f"{p}: cannot read: {exc.strerror}", value=str(p), where="file"
         ) from exc
     return parse_program(
-        data, fmt, robot=robot, name=p.stem, interpolation=interpolation, accel_time_s=accel_time_s
+        data,
+        fmt,
+        robot=robot,
+        name=p.stem,
+        interpolation=interpolation,
+        accel_time_s=accel_time_s,
+        time_law=time_law,
+        end_tangents=end_tangents,
     )
 
 
 def write_program(program: Program, fmt: Format, *, units: dict[str, str] | None = None) -> str:
     """The program as CSV or JSON text (SI unless ``units`` maps names to units, e.g. ``x: mm``).
 
-    CSV holds only the table: interpolation space and acceleration time are lost.
+    CSV: a program that names its time law or end tangents gets ``#`` settings lines (space,
+    acceleration time, time law, end tangents); one that names neither is the plain table, and
+    its interpolation space and acceleration time are lost.
     """
     from forbal_core import programs_csv, programs_json
 

@@ -10,6 +10,8 @@ Schema (``docs/waypoint-files.md``)::
       "space": "task",                   required: "task" (poses) or "joint" (joint angles)
       "interpolation": "task",           optional, default = space
       "accel_time_s": 0.5,               optional, s (default 0.5 when planning)
+      "time_law": "keep-duration",       optional, or "extend" (the default)
+      "end_tangents": "zero",            optional, or "estimated" (the default)
       "waypoints": [{"t": 0.0, "x": 0.3, "z": 0.22}, ...]
     }
 
@@ -38,7 +40,7 @@ from forbal_core.programs_columns import Columns, from_si, resolve_columns, to_s
 from forbal_core.programs_csv import labels_for
 from forbal_core.programs_io import decode
 from forbal_core.robot import JOINTS, Robot, Variant
-from forbal_core.trajectory import Space
+from forbal_core.trajectory import END_TANGENTS, TIME_LAWS, EndTangents, Space, TimeLaw
 
 FORMAT_VERSION = 1
 TOP_KEYS = (
@@ -49,6 +51,8 @@ TOP_KEYS = (
     "space",
     "interpolation",
     "accel_time_s",
+    "time_law",
+    "end_tangents",
     "waypoints",
 )
 REQUIRED_KEYS = ("robot", "space", "waypoints")
@@ -113,6 +117,8 @@ def parse_json(
     name: str = "program",
     interpolation: Space | None = None,
     accel_time_s: float | None = None,
+    time_law: TimeLaw | None = None,
+    end_tangents: EndTangents | None = None,
 ) -> Program:
     """Parse a JSON waypoint file.
 
@@ -123,6 +129,8 @@ def parse_json(
         name: Program name if the file has no ``name``.
         interpolation: Overrides the file's ``interpolation``.
         accel_time_s: Overrides the file's ``accel_time_s``.
+        time_law: Overrides the file's ``time_law``.
+        end_tangents: Overrides the file's ``end_tangents``.
 
     Raises:
         ProgramFormatError: ``where`` is a JSON path, ``"line L, column C"`` or ``"file"``.
@@ -173,6 +181,12 @@ def parse_json(
     if accel is None and "accel_time_s" in doc:
         accel = _number(doc["accel_time_s"], "accel_time_s")
         check_accel_time(accel, "accel_time_s")
+    law: TimeLaw | None = time_law
+    if law is None and "time_law" in doc:
+        law = "extend" if _string(doc, "time_law", TIME_LAWS) == "extend" else "keep-duration"
+    ends: EndTangents | None = end_tangents
+    if ends is None and "end_tangents" in doc:
+        ends = "zero" if _string(doc, "end_tangents", END_TANGENTS) == "zero" else "estimated"
     for key in ("name", "description"):
         if key in doc:
             _string(doc, key)
@@ -185,6 +199,8 @@ def parse_json(
         values=tuple(values),
         interpolation=interp,
         accel_time_s=accel,
+        time_law=law,
+        end_tangents=ends,
         description=str(doc.get("description", "")),
         origin=origin,
     )
@@ -257,6 +273,10 @@ def write_json(program: Program, *, units: dict[str, str] | None = None) -> str:
     }
     if program.accel_time_s is not None:
         head["accel_time_s"] = program.accel_time_s
+    if program.time_law is not None:
+        head["time_law"] = program.time_law
+    if program.end_tangents is not None:
+        head["end_tangents"] = program.end_tangents
     if program.description:
         head["description"] = program.description
     lines = ["{"] + [f"  {json.dumps(k)}: {json.dumps(v)}," for k, v in head.items()]

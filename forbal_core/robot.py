@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from forbal_core.errors import RobotConfigError
+from forbal_core.robot_visual import Visual
 
 Variant = Literal["forbal2", "forbal5"]
 CounterMassConfig = Literal["none", "theoretical", "actual"]
@@ -356,6 +357,7 @@ class Robot(_Model):
         servos: One servo per actuated joint.
         bus: Baud rate (and port hint) of the servo bus.
         friction: Per actuated joint friction.
+        visual: The mesh folder and which mesh goes on which frame (None: primitives).
     """
 
     name: str
@@ -371,6 +373,8 @@ class Robot(_Model):
     servos: list[Servo]
     bus: Bus = Field(default_factory=Bus)
     friction: dict[str, Friction] = Field(default_factory=dict)
+    #: Meshes to draw the arm with (forbal_core/robot_visual.py); None: primitives.
+    visual: Visual | None = None
 
     @model_validator(mode="after")
     def _check(self) -> Robot:
@@ -385,6 +389,12 @@ class Robot(_Model):
             if not lo < hi:
                 raise ValueError(f"joint_limits_rad.{j} = [{lo}, {hi}]: min must be < max")
         frames = FRAMES[self.variant]
+        for i, mesh in enumerate(self.visual.meshes if self.visual else []):
+            if mesh.frame not in frames:
+                raise ValueError(
+                    f"visual.meshes[{i}].frame = {mesh.frame!r}: unknown frame, allowed "
+                    f"{list(frames)}"
+                )
         for name, body in self.bodies.items():
             if body.frame not in frames:
                 raise ValueError(
@@ -559,7 +569,11 @@ def load_robot(source: str | Path) -> Robot:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise RobotConfigError(f"{origin}: not valid TOML: {exc}", where=origin) from exc
-    return robot_from_dict(data, origin=origin)
+    robot = robot_from_dict(data, origin=origin)
+    if robot.visual is not None and not origin.startswith("<builtin"):
+        # A relative mesh folder is relative to the robot file, not to the working directory.
+        robot = robot.model_copy(update={"visual": robot.visual.resolved(Path(origin).parent)})
+    return robot
 
 
 def robot_from_dict(data: dict[str, Any], *, origin: str = "<dict>") -> Robot:

@@ -2,7 +2,7 @@
 
 * ``exact_workspace``: the joint limits make a convex polygon in (q11, q21) (box of the actuated
   limits, the strip of the interior angle q12 = q22 = q11 + q21, and on Forbal-5 the band
-  q3 = q11 + pitch inside its limits). IK has one branch, so fk maps this region one-to-one onto
+  q3 = -q11 - pitch inside its limits). IK has one branch, so fk maps this region one-to-one onto
   the workspace and its boundary onto the workspace boundary: the outline is fk of the densely
   sampled joint-space boundary and the area its shoelace area.
 * ``sample_workspace``: a grid of task-space points, each checked by
@@ -11,10 +11,12 @@
   at constant velocity along rays spaced 10 deg apart until a limit is hit; the hit points form a
   star-shaped polygon.
 
-Forbal-5: the cross-section is the implement point's reachable set in the five-bar plane
-``(x_B, z)`` (x_B = distance from the mount axis) at a fixed pitch (default 0, implement level);
-yaw does not move the implement point. The volume is the toroid swept by q0 over its limits,
-by Pappus: ``V = dq0 * integral(x_B dA)``.
+Forbal-5: the cross-section is the implement point's reachable set in its own plane
+``(x_B, z)`` at q0 = 0 (x_B along the mount's x axis; the plane is y = ``implement_y_m``,
+2.1 mm beside the axis on the authors' arm) at a fixed pitch (default 0, implement level); yaw
+does not move the implement point. The volume is the solid swept by q0 over its limits:
+``V = dq0 * integral(x_B dA)`` (Pappus; for a plane parallel to the axis but off it, the swept
+volume rate is still ``x_B dA dq0``, the normal component of the motion).
 
 Reach figures of a workspace: ``span_m`` (largest distance between two reachable points: the
 reading of the paper's "maximum reach 0.605 m", see ``docs/kinematics.md``), the largest
@@ -128,10 +130,10 @@ def _half_planes(robot: Robot, pitch_rad: float, k: int) -> list[tuple[float, fl
     hp = [(-1.0, 0.0, -lo11), (1.0, 0.0, hi11), (0.0, -1.0, -lo21), (0.0, 1.0, hi21)]
     hp += [(-1.0, -1.0, -lo), (1.0, 1.0, hi)]
     if robot.is_spatial:
-        # q3 = wrap(q11 + pitch) in [lo3, hi3]  <=>  q11 in [lo3, hi3] - pitch + 2 pi k.
+        # q3 = wrap(-q11 - pitch) in [lo3, hi3]  <=>  q11 in [-hi3, -lo3] - pitch + 2 pi k.
         lo3, hi3 = lim[3]
         shift = 2.0 * np.pi * k - pitch_rad
-        hp += [(-1.0, 0.0, -(lo3 + shift)), (1.0, 0.0, hi3 + shift)]
+        hp += [(-1.0, 0.0, hi3 - shift), (1.0, 0.0, -lo3 + shift)]
     return hp
 
 
@@ -189,7 +191,7 @@ def _plane_points(robot: Robot, q2: Array, pitch_rad: float) -> Array:
     if not robot.is_spatial:
         return fk(robot, q2)
     n = q2.shape[0]
-    q = np.column_stack([np.zeros(n), q2, q2[:, 0] + pitch_rad, np.zeros(n)])
+    q = np.column_stack([np.zeros(n), q2, -q2[:, 0] - pitch_rad, np.zeros(n)])
     return fk(robot, q)[:, [0, 2]]
 
 
@@ -317,13 +319,13 @@ def exact_workspace(
 
 
 def _plane_reachable(robot: Robot, xz: Array, pitch_rad: float) -> NDArray[np.bool_]:
-    """Reachability of plane points (Forbal-5: implement point at (x_B, 0, z), given pitch)."""
+    """Reachability of plane points (Forbal-5: implement point at (x_B, y4, z) at q0 = 0, in the
+    plane y4 = ``geometry.implement_y_m`` the implement point moves in, given pitch)."""
     if not robot.is_spatial:
         return reachability(robot, xz).ok
     n = xz.shape[:-1]
-    poses = np.stack(
-        [xz[..., 0], np.zeros(n), xz[..., 1], np.full(n, pitch_rad), np.zeros(n)], axis=-1
-    )
+    y4 = np.full(n, robot.geometry.implement_y_m)
+    poses = np.stack([xz[..., 0], y4, xz[..., 1], np.full(n, pitch_rad), np.zeros(n)], axis=-1)
     # A pitch of +-pi/2 is singular for yaw only; the implement point is still reached.
     return reachability(robot, poses, singular_pitch_cos=0.0).ok
 

@@ -17,7 +17,7 @@ from forbal_core.errors import ProgramFormatError
 from forbal_core.kinematics import fk, reachability
 from forbal_core.programs import MIN_WAYPOINTS, Program, check_program
 from forbal_core.robot import Robot
-from forbal_core.trajectory import Space, TrajectoryCheck
+from forbal_core.trajectory import EndTangents, Space, TimeLaw, TrajectoryCheck
 
 Array = NDArray[np.float64]
 #: Gap given to a waypoint added without a time, s.
@@ -42,6 +42,8 @@ class ProgramDraft:
         space: ``task`` (poses) or ``joint`` (joint angles).
         interpolation: Interpolation space.
         accel_time_s: Speed-law acceleration time, s (None: the paper's 0.5 s).
+        time_law: ``keep-duration`` or ``extend`` (None: ``extend``).
+        end_tangents: ``zero`` or ``estimated`` (None: ``estimated``).
         description: Free text.
         waypoints: The waypoints in time order.
         id: Backend id, None until saved.
@@ -53,6 +55,8 @@ class ProgramDraft:
     space: Space = "task"
     interpolation: Space = "task"
     accel_time_s: float | None = None
+    time_law: TimeLaw | None = None
+    end_tangents: EndTangents | None = None
     description: str = ""
     waypoints: list[Waypoint] = field(default_factory=list)
     id: int | None = None
@@ -68,6 +72,8 @@ class ProgramDraft:
             space=out["space"],
             interpolation=out.get("interpolation") or out["space"],
             accel_time_s=out.get("accel_time_s"),
+            time_law=out.get("time_law"),
+            end_tangents=out.get("end_tangents"),
             description=str(out.get("description") or ""),
             waypoints=[
                 Waypoint(float(w["t_s"]), tuple(float(v) for v in w["values"]))
@@ -86,6 +92,8 @@ class ProgramDraft:
             space=program.space,
             interpolation=program.interpolation_space,
             accel_time_s=program.accel_time_s,
+            time_law=program.time_law,
+            end_tangents=program.end_tangents,
             description=program.description,
             waypoints=[Waypoint(t, v) for t, v in zip(program.t_s, program.values, strict=True)],
             dirty=True,
@@ -99,6 +107,8 @@ class ProgramDraft:
             "space": self.space,
             "interpolation": self.interpolation,
             "accel_time_s": self.accel_time_s,
+            "time_law": self.time_law,
+            "end_tangents": self.end_tangents,
             "description": self.description,
             "waypoints": [{"t_s": w.t_s, "values": list(w.values)} for w in self.waypoints],
         }
@@ -119,6 +129,8 @@ class ProgramDraft:
             values=tuple(w.values for w in self.waypoints),
             interpolation=self.interpolation,
             accel_time_s=self.accel_time_s,
+            time_law=self.time_law,
+            end_tangents=self.end_tangents,
             description=self.description,
         )
 
@@ -237,6 +249,8 @@ class ProgramDraft:
         space: Space | None = None,
         accel_time_s: float | None = None,
         speed_scale: float = 1.0,
+        time_law: TimeLaw | None = None,
+        end_tangents: EndTangents | None = None,
     ) -> TrajectoryCheck | None:
         """Plan the draft as the backend would (:func:`forbal_core.programs.check_program`);
         None with fewer than two waypoints.
@@ -248,5 +262,11 @@ class ProgramDraft:
         if program is None:
             return None
         return check_program(
-            program, robot, space=space, accel_time_s=accel_time_s, speed_scale=speed_scale
+            program,
+            robot,
+            space=space,
+            accel_time_s=accel_time_s,
+            speed_scale=speed_scale,
+            time_law=time_law,
+            end_tangents=end_tangents,
         )

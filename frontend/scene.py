@@ -29,6 +29,7 @@ from forbal_core.frames import frame_motion
 from forbal_core.kinematics import joint_positions
 from forbal_core.robot import Robot
 from forbal_core.workspace import workspace_outline
+from frontend.meshes import MeshDrawing, MeshSource
 
 Array = NDArray[np.float64]
 RGB = tuple[int, int, int]
@@ -94,7 +95,9 @@ def arm_segments(robot: Robot, q: ArrayLike) -> dict[str, tuple[Array, Array]]:
     """The straight pieces drawn for configuration ``q`` ``(n_joints,)``: name -> (start, end).
 
     Links 11, 21 and 22 are drawn from their counter-mass shaft (``l`` behind the joint, where
-    the counter mass sits along the link) to their distal point; link 22 runs on to the tool
+    the counter mass sits along the link) to their distal joint, each in its own plane (the
+    authors' arm: links 11/12 at y = -43.1 mm, 21/22 at +43.1 mm); ``closing`` is the shaft of
+    the closing joint across the planes through p_c, ``ee`` the end effector from p_c to the tool
     point p_e. Forbal-5 adds the implement offset from joint 3 to joint 4.
     """
     q = np.asarray(q, dtype=float)
@@ -102,10 +105,12 @@ def arm_segments(robot: Robot, q: ArrayLike) -> dict[str, tuple[Array, Array]]:
     f = frame_motion(robot, q)
     l = robot.geometry.link_length_m
     seg: dict[str, tuple[Array, Array]] = {}
-    for link, distal in (("link11", "j12"), ("link21", "j22"), ("link22", "p_e")):
+    for link, distal in (("link11", "j12"), ("link21", "j22"), ("link22", "p_c22")):
         origin, x_axis = f[link].p, f[link].R[:, 0]
         seg[link] = (origin - l * x_axis, jp[distal])
-    seg["link12"] = (jp["j12"], jp["p_c"])
+    seg["link12"] = (jp["j12"], jp["p_c12"])
+    seg["closing"] = (jp["p_c12"], jp["p_c22"])
+    seg["ee"] = (jp["p_c"], jp["p_e"])
     if robot.is_spatial:
         seg["implement"] = (jp["p_e"], jp["joint4"])
     return seg
@@ -134,6 +139,8 @@ class ArmDrawing:
         tint: Draw every part in this colour (a ghost), else the part colours.
         counter_masses: Counter-mass configuration to size the spheres (None: file default).
         show_com: Draw the centre-of-mass marker of the moving bodies.
+        mesh_source: Where the robot file's meshes are read from (default: its mesh folder).
+        radius_scale: Scale of the link and joint radii (a thinner ghost).
     """
 
     def __init__(
@@ -146,8 +153,12 @@ class ArmDrawing:
         tint: RGB | None = None,
         counter_masses: str | dict[str, float] | None = None,
         show_com: bool = True,
+        mesh_source: MeshSource | None = None,
+        radius_scale: float = 1.0,
     ) -> None:
         self.robot = robot
+        self._mesh_source = mesh_source
+        self._rs = radius_scale
         self.scene = scene
         self.prefix = prefix
         self._tint = tint
@@ -161,6 +172,7 @@ class ArmDrawing:
         self._shafts: dict[str, Any] = {}
         self._com: Any = None
         self._frame: Any = None
+        self.meshes: MeshDrawing | None = None
         self._build()
 
     def _color(self, part: str) -> RGB:
@@ -186,9 +198,10 @@ class ArmDrawing:
                 position=(pbx, 0.0, pbz / 2.0),
                 opacity=self._opacity,
             )
+        parts = {"closing": "joint", "ee": "link22"}
         for name, (a, b) in arm_segments(robot, q0).items():
-            part = name if name in COLORS else "implement"
-            radius = LINK_RADIUS_M * (0.7 if name in ("link12", "implement") else 1.0)
+            part = parts.get(name, name if name in COLORS else "implement")
+            radius = self._rs * LINK_RADIUS_M * (0.7 if name in ("link12", "implement") else 1.0)
             pos, wxyz = segment_pose(a, b)
             self._links[name] = s.add_cylinder(
                 f"{p}/{name}",
@@ -201,7 +214,7 @@ class ArmDrawing:
             )
         for name in joint_positions(robot, q0):
             part = "tool" if name in ("p_e", "joint4") else "joint"
-            r = JOINT_RADIUS_M * (0.8 if part == "tool" else 1.0)
+            r = self._rs * JOINT_RADIUS_M * (0.8 if part == "tool" else 1.0)
             self._joints[name] = s.add_icosphere(
                 f"{p}/joint_{name}",
                 radius=r,
@@ -227,6 +240,11 @@ class ArmDrawing:
         if self._show_com:
             self._com = s.add_icosphere(f"{p}/com", radius=0.011, color=COLORS["com"])
             s.add_label(f"{p}/com/label", "CoM", position=(0.0, 0.0, 0.02))
+        if robot.visual is not None and self._tint is None and self._opacity is None:
+            # The robot file names meshes: draw them, and drop the bars they replace.
+            self.meshes = MeshDrawing(s, robot, prefix=f"{p}/meshes", source=self._mesh_source)
+            for name in self.meshes.frames & set(self._links):
+                self._links[name].visible = False
         self.set_counter_masses(self._cm_config)
 
     def set_counter_masses(self, config: str | dict[str, float] | None) -> None:
@@ -269,6 +287,8 @@ class ArmDrawing:
             self._frame.position, self._frame.wxyz = f.p, wxyz_of(f.R)
         if self._com is not None:
             self._com.position = self.com(q)
+        if self.meshes is not None:
+            self.meshes.update(q)
         return True
 
     def com(self, q: ArrayLike) -> Array:
@@ -291,6 +311,10 @@ class ArmDrawing:
             self._com.visible = visible and self._show_com
         if self._frame is not None:
             self._frame.visible = visible
+        if self.meshes is not None:
+            self.meshes.set_visible(visible)
+            for name in self.meshes.frames & set(self._links):
+                self._links[name].visible = False
 
     def show_com(self, visible: bool) -> None:
         """Show or hide the CoM marker."""

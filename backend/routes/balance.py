@@ -16,9 +16,10 @@ from fastapi import APIRouter, Depends
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.routes import Svc, require_operator
+from backend.schemas import Id
 from forbal_core.advisor import Payload, advise
 from forbal_core.errors import BalanceError
-from forbal_core.paper_trajectories import load_paper_trajectory, parse_paper_name
+from forbal_core.paper_trajectories import load_paper_trajectory, parse_paper_spec
 from forbal_core.programs import Program
 
 router = APIRouter(tags=["balance"])
@@ -30,12 +31,14 @@ IN_USE = "in_use"
 class AdviseRequest(BaseModel):
     """A payload change (SI units) and optionally the program whose effect to predict."""
 
-    mass_kg: float = Field(description="payload mass, kg (>= 0)")
+    mass_kg: float = Field(
+        allow_inf_nan=False, description="payload mass, kg (0..50, the model's range)"
+    )
     com_m: list[float] = Field(description="payload CoM in its body's frame [x, y, z], m")
     body: str | None = Field(None, description="body to replace (default: the tool body)")
     frame: str | None = Field(None, description="frame of a new body")
     inertia_kg_m2: list[float] | None = Field(None, description="principal inertia [3], kg*m^2")
-    program_id: int | None = Field(None, ge=1, description="stored program for the effect")
+    program_id: Id | None = Field(None, description="stored program for the effect")
     trajectory: str | None = Field(None, description="paper trajectory, e.g. 'forbal2:4'")
     ring_method: Literal["balance", "closest"] = "balance"
 
@@ -74,7 +77,8 @@ def advise_payload(body: AdviseRequest, svc: Svc) -> dict[str, Any]:
     if body.program_id is not None:
         program = svc.store.get_program(body.program_id).program
     elif body.trajectory is not None:
-        program = load_paper_trajectory(*parse_paper_name(body.trajectory))
+        variant, number, reading = parse_paper_spec(body.trajectory)
+        program = load_paper_trajectory(variant, number, reading=reading)
     com = _triple(body.com_m, "com_m")
     assert com is not None
     payload = Payload(

@@ -16,26 +16,29 @@ from fastapi import APIRouter
 from backend.routes import Services, Svc
 from backend.schemas import DriverOut
 from forbal_core.drivers.dynamixel_setup import ConnectReport
+from forbal_core.errors import ForbalError
 
 router = APIRouter(tags=["health"])
 
 
-def report_of(svc: Services) -> ConnectReport | None:
-    """The driver's connect report, or None (the simulator; a driver that never connected)."""
-    report = getattr(svc.driver, "report", None)
-    return report if isinstance(report, ConnectReport) else None
-
-
 def driver_out(svc: Services) -> dict[str, Any]:
-    """The :class:`DriverOut` body of the current driver."""
+    """The :class:`DriverOut` body of the current driver (asked from the control process,
+    which owns it; a dead control process gives ``connected: false``)."""
     settings = svc.settings
+    try:
+        info = svc.controller.driver_info()
+    except ForbalError:
+        info = {"connected": False, "report": None, "realtime": None, "pid": None}
+    report = info.get("report")
     out: dict[str, Any] = {
         "kind": settings.driver,
-        "connected": bool(svc.driver.connected),
+        "connected": bool(info.get("connected")),
+        "realtime": info.get("realtime"),
+        "control_pid": info.get("pid"),
         "port": settings.serial_port,
         "device": None,
         "is_pty": None,
-        "baud": settings.baud if settings.driver == "dynamixel" else None,
+        "baud": (settings.baud or svc.robot.bus.baud) if settings.driver == "dynamixel" else None,
         "latency_timer_ms": None,
         "latency_timer_found_ms": None,
         "sdk_latency_ms": None,
@@ -44,8 +47,7 @@ def driver_out(svc: Services) -> dict[str, Any]:
         "servos": [],
         "notes": [],
     }
-    report = report_of(svc)
-    if report is None:
+    if not isinstance(report, ConnectReport):
         return out
     port = report.port
     return out | {

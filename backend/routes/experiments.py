@@ -21,6 +21,7 @@ from fastapi.responses import HTMLResponse
 from backend.experiments_io import plan_from_body
 from backend.experiments_service import ExperimentService, run_report_html
 from backend.routes import Svc, require_control, services
+from backend.schemas import PathId
 from backend.security import Lease
 
 router = APIRouter(tags=["experiments"])
@@ -78,7 +79,7 @@ def list_experiments(exps: Experiments) -> list[dict[str, Any]]:
 
 
 @router.get("/api/experiments/{experiment_id}")
-def get_experiment(experiment_id: int, exps: Experiments) -> dict[str, Any]:
+def get_experiment(experiment_id: PathId, exps: Experiments) -> dict[str, Any]:
     """Status, progress (done/total, ETA), the current run, every run with its stored id and
     metrics, and once the runs ended the results: per program and balanced configuration the
     unbalanced and balanced values, reductions, the rigid model's and the paper's figures."""
@@ -90,7 +91,7 @@ def get_experiment(experiment_id: int, exps: Experiments) -> dict[str, Any]:
     status_code=202,
     dependencies=[Depends(require_control)],
 )
-def cancel_experiment(experiment_id: int, exps: Experiments) -> dict[str, Any]:
+def cancel_experiment(experiment_id: PathId, exps: Experiments) -> dict[str, Any]:
     """Stop the active run (it ends ``stopped``) and start no further run; the status becomes
     ``cancelled`` once the thread has written the results of the finished runs."""
     return exps.cancel(experiment_id).to_dict(full=False)
@@ -100,7 +101,7 @@ def cancel_experiment(experiment_id: int, exps: Experiments) -> dict[str, Any]:
     "/api/experiments/{experiment_id}/continue",
     dependencies=[Depends(require_control)],
 )
-def continue_experiment(experiment_id: int, exps: Experiments) -> dict[str, Any]:
+def continue_experiment(experiment_id: PathId, exps: Experiments) -> dict[str, Any]:
     """On hardware: the counter masses the experiment waits for are mounted; go on."""
     return exps.resume(experiment_id).to_dict(full=False)
 
@@ -110,7 +111,7 @@ def continue_experiment(experiment_id: int, exps: Experiments) -> dict[str, Any]
     response_class=HTMLResponse,
     responses={200: {"content": {"text/html": {}}}},
 )
-def experiment_report(experiment_id: int, exps: Experiments) -> HTMLResponse:
+def experiment_report(experiment_id: PathId, exps: Experiments) -> HTMLResponse:
     """The self-contained HTML report (tables, embedded PNG figures, parameters) of an ended
     experiment (409 while it runs)."""
     return HTMLResponse(exps.report_html(experiment_id))
@@ -121,7 +122,7 @@ def experiment_report(experiment_id: int, exps: Experiments) -> HTMLResponse:
     response_class=HTMLResponse,
     responses={200: {"content": {"text/html": {}}}},
 )
-def run_report(run_id: int, svc: Svc) -> HTMLResponse:
+def run_report(run_id: PathId, svc: Svc) -> HTMLResponse:
     """The HTML report of one ended run: its figure, metrics (raw model wrench, measured
     torques) and parameters (409 while it runs)."""
     return HTMLResponse(run_report_html(svc, run_id))

@@ -12,6 +12,7 @@ from fastapi import APIRouter
 from backend.routes import Svc
 from backend.schemas import HealthOut
 from backend.snapshot import Mode
+from forbal_core.errors import ForbalError
 
 router = APIRouter(tags=["health"])
 
@@ -27,11 +28,17 @@ def _version() -> str:
 def health(svc: Svc) -> dict[str, Any]:
     """Is the server up, what does it drive, and is the loop keeping its rate.
 
-    ``status`` is ``degraded`` while the controller is in ``fault`` mode or its loop thread
-    stopped; the HTTP status is 200 either way (the server itself answers).
+    ``status`` is ``degraded`` while the controller is in ``fault`` mode, its loop stopped
+    publishing or the control process is gone (``controller`` says which); the HTTP status is
+    200 either way (the server itself answers).
     """
     snap = svc.snapshot()
     ok = svc.controller.running and snap.mode is not Mode.FAULT
+    try:
+        rec = svc.controller.recorder_stats()
+        recorder = dataclasses.asdict(rec["stats"]) | {"queue": rec["queue"]}
+    except ForbalError as exc:  # the control process is gone: say so, keep answering
+        recorder = {"error": exc.message}
     return {
         "status": "ok" if ok else "degraded",
         "version": _version(),
@@ -43,6 +50,7 @@ def health(svc: Svc) -> dict[str, Any]:
         "uptime_s": time.monotonic() - svc.started_monotonic,
         "faults": [f.to_dict() for f in snap.faults],
         "settings": svc.settings.public(),
-        "recorder": dataclasses.asdict(svc.recorder.stats) | {"queue": svc.recorder.queue_depth},
+        "recorder": recorder,
+        "controller": svc.controller.status(),
         "stream_clients": [dataclasses.asdict(c) for c in svc.hub.clients],
     }

@@ -21,7 +21,7 @@ from starlette.concurrency import run_in_threadpool
 
 from backend.errors import ConflictError, PayloadTooLarge
 from backend.routes import Services, Svc, require_operator
-from backend.schemas import ProgramIn, ProgramOut, Space, TeachRequest
+from backend.schemas import PathId, ProgramIn, ProgramOut, Space, TeachRequest
 from backend.store_programs import StoredProgram
 from forbal_core.errors import ProgramFormatError
 from forbal_core.programs import Format, Program, validate_program
@@ -44,6 +44,8 @@ def program_out(sp: StoredProgram) -> dict[str, Any]:
         "space": p.space,
         "interpolation": p.interpolation_space,
         "accel_time_s": p.accel_time_s,
+        "time_law": p.planned_time_law,
+        "end_tangents": p.planned_end_tangents,
         "description": p.description,
         "columns": list(p.columns),
         "n_waypoints": len(p.t_s),
@@ -107,6 +109,8 @@ def program_from_body(svc: Services, body: ProgramIn) -> Program:
         values=tuple(rows),
         interpolation=body.interpolation,
         accel_time_s=body.accel_time_s,
+        time_law=body.time_law,
+        end_tangents=body.end_tangents,
         description=body.description,
     )
 
@@ -193,6 +197,12 @@ async def upload_program(
     format: Annotated[str | None, Form(description="csv or json (default: suffix)")] = None,
     interpolation: Annotated[Literal["task", "joint"] | None, Form()] = None,
     accel_time_s: Annotated[float | None, Form(ge=0.0, le=60.0)] = None,
+    time_law: Annotated[
+        Literal["keep-duration", "extend"] | None, Form(description="default: the file's")
+    ] = None,
+    end_tangents: Annotated[
+        Literal["zero", "estimated"] | None, Form(description="default: the file's")
+    ] = None,
     validate: Validate = True,
 ) -> dict[str, Any]:
     """Upload a waypoint file (multipart field ``file``); at most ``max_upload_bytes``."""
@@ -215,6 +225,8 @@ async def upload_program(
             name=name or upload_stem(file.filename),
             interpolation=interpolation,
             accel_time_s=accel_time_s,
+            time_law=time_law,
+            end_tangents=end_tangents,
         )
         if validate:
             check_feasible(svc, program)
@@ -224,7 +236,7 @@ async def upload_program(
 
 
 @router.get("/api/programs/{program_id}", response_model=ProgramOut)
-def get_program(program_id: int, svc: Svc) -> dict[str, Any]:
+def get_program(program_id: PathId, svc: Svc) -> dict[str, Any]:
     """One program."""
     return program_out(svc.store.get_program(program_id))
 
@@ -235,7 +247,7 @@ def get_program(program_id: int, svc: Svc) -> dict[str, Any]:
     dependencies=[Depends(require_operator)],
 )
 def replace_program(
-    program_id: int,
+    program_id: PathId,
     body: ProgramIn,
     svc: Svc,
     validate: Validate = True,
@@ -251,7 +263,7 @@ def replace_program(
 @router.delete(
     "/api/programs/{program_id}", status_code=204, dependencies=[Depends(require_operator)]
 )
-def delete_program(program_id: int, svc: Svc) -> Response:
+def delete_program(program_id: PathId, svc: Svc) -> Response:
     """Delete a program (its runs stay, with the program's name)."""
     svc.store.delete_program(program_id)
     return Response(status_code=204)
@@ -262,12 +274,14 @@ def delete_program(program_id: int, svc: Svc) -> Response:
     responses={200: {"content": {"text/csv": {}, "application/json": {}}}},
 )
 def download_program(
-    program_id: int,
+    program_id: PathId,
     svc: Svc,
     format: Annotated[Literal["csv", "json"], Query(description="file format")] = "json",
 ) -> Response:
     """The program as a waypoint file (SI units) that upload reads back to the same program.
-    CSV holds only the table (interpolation and acceleration time are JSON-only)."""
+    CSV: a program that names its time law or end tangents starts with ``# key: value`` settings
+    lines; one that names neither is the plain table (interpolation and acceleration time are
+    then JSON-only)."""
     sp = svc.store.get_program(program_id)
     text = write_program(sp.program, format)
     media = "text/csv" if format == "csv" else "application/json"
@@ -286,7 +300,7 @@ def download_program(
     dependencies=[Depends(require_operator)],
 )
 def teach(
-    program_id: int,
+    program_id: PathId,
     body: TeachRequest,
     svc: Svc,
     validate: Validate = True,

@@ -1,6 +1,7 @@
 """The robot model, its state, the control lease and the counter-mass configuration.
 
-``GET /api/robot``, ``GET /api/state``, ``GET /api/control``, ``POST /api/control/acquire |
+``GET /api/robot``, ``GET /api/robot/model``, ``GET /api/robot/meshes/{i}``,
+``GET /api/state``, ``GET /api/control``, ``POST /api/control/acquire |
 renew | release``, ``GET/POST /api/counter_masses``.
 """
 
@@ -27,6 +28,7 @@ from backend.schemas import (
     StateMessage,
 )
 from backend.security import LEASE_HEADER, Lease
+from backend.store import NotFoundError
 
 router = APIRouter(tags=["robot"])
 
@@ -53,6 +55,40 @@ def robot_info(svc: Svc) -> dict[str, Any]:
         "driver": svc.settings.driver,
         "rate_hz": svc.controller.rate_hz,
     }
+
+
+@router.get("/api/robot/model")
+def robot_model(svc: Svc) -> dict[str, Any]:
+    """The whole robot model as its robot file holds it (``model``; the console draws from it),
+    with ``meshes``: the URL of each ``visual.meshes`` entry's file."""
+    r = svc.robot
+    meshes = [f"/api/robot/meshes/{i}" for i in range(len(r.visual.meshes if r.visual else []))]
+    return {"model": r.model_dump(mode="json", exclude_none=True), "meshes": meshes}
+
+
+@router.get(
+    "/api/robot/meshes/{index}",
+    response_class=Response,
+    responses={200: {"content": {"application/octet-stream": {}}}},
+)
+def robot_mesh(index: int, svc: Svc) -> Response:
+    """The bytes of mesh ``index`` of the robot file's ``visual.meshes`` (404: no such mesh or
+    its file is gone)."""
+    visual = svc.robot.visual
+    count = len(visual.meshes) if visual else 0
+    if visual is None or not 0 <= index < count:
+        raise NotFoundError(
+            f"mesh {index}: the robot has {count} meshes", value=index, allowed=(0, count - 1)
+        )
+    mesh = visual.meshes[index]
+    path = visual.path(mesh.file)
+    if not path.is_file():
+        raise NotFoundError(f"mesh {index}: file {path} not found", value=str(path))
+    return Response(
+        content=path.read_bytes(),
+        media_type="application/octet-stream",
+        headers={"Content-Disposition": f'attachment; filename="{path.name}"'},
+    )
 
 
 @router.get(
@@ -102,9 +138,13 @@ def control(svc: Svc) -> dict[str, Any]:
 )
 def acquire(body: AcquireRequest, request: Request, svc: Svc) -> dict[str, Any]:
     """Take the control lease. 403 naming the holder if another client has it, unless
-    ``takeover`` is true (the previous holder becomes a viewer at once)."""
+    ``takeover`` is true (the previous holder becomes a viewer at once). The holder renews its
+    lease by sending its id in ``X-Forbal-Lease``; the holder's name alone proves nothing."""
     lease = svc.access.leases.acquire(
-        body.client_name, svc.access.client_host(request), takeover=body.takeover
+        body.client_name,
+        svc.access.client_host(request),
+        takeover=body.takeover,
+        lease_id=request.headers.get(LEASE_HEADER),
     )
     return _lease_out(svc, lease)
 

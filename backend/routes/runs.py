@@ -21,8 +21,17 @@ from backend.errors import ConflictError
 from backend.routes import Services, Svc, require_control, require_operator
 from backend.routes.programs import program_from_body
 from backend.run_samples import RunSamples, sample_columns
-from backend.run_summary import compare_runs, summarize
-from backend.schemas import CompareOut, PlanOut, PlanRequest, RunOut, RunParams, RunRequest
+from backend.run_summary import compare_runs, summarize, timing_warning
+from backend.schemas import (
+    MAX_ID,
+    CompareOut,
+    PathId,
+    PlanOut,
+    PlanRequest,
+    RunOut,
+    RunParams,
+    RunRequest,
+)
 from backend.security import Lease
 from backend.store_runs import StoredRun
 from forbal_core.dynamics import inverse_dynamics
@@ -40,21 +49,22 @@ router = APIRouter(tags=["runs"])
 RunStatus = Literal["planned", "running", "paused", "completed", "stopped", "aborted", "failed"]
 
 #: Summary keys that a plan cannot have (no measurement): left out of plan summaries.
-_MEASURED_PREFIXES = ("tau_meas_", "tracking_", "task_error_")
+_MEASURED_PREFIXES = ("tau_meas_", "tracking_", "task_error_", "timing")
 
 
 # ----------------------------------------------------------------------------- helpers
 def resolved_params(svc: Services, program: Program, p: RunParams) -> dict[str, Any]:
     """The run parameters with the program's defaults filled in (stored with the run)."""
     accel = p.accel_time_s if p.accel_time_s is not None else program.accel_time_s
-    cm = p.counter_masses if p.counter_masses is not None else svc.counter_masses
     return {
         "space": p.space or program.interpolation_space,
         "accel_time_s": DEFAULT_ACCEL_TIME_S if accel is None else accel,
+        "time_law": p.time_law or program.planned_time_law,
+        "end_tangents": p.end_tangents or program.planned_end_tangents,
         "dt_s": p.dt_s,
         "speed_scale": p.speed_scale,
         "repetitions": p.repetitions,
-        "counter_masses": cm if isinstance(cm, dict) else (cm or svc.robot.counter_masses.default),
+        "counter_masses": svc.masses.resolve(p.counter_masses),
     }
 
 
@@ -66,6 +76,8 @@ def _check(svc: Services, program: Program, params: dict[str, Any]) -> Trajector
         accel_time_s=params["accel_time_s"],
         dt_s=params["dt_s"],
         speed_scale=params["speed_scale"],
+        time_law=params["time_law"],
+        end_tangents=params["end_tangents"],
     )
 
 
@@ -252,36 +264,24 @@ def start_run(
             accel_time_s=params["accel_time_s"],
             dt_s=params["dt_s"],
             speed_scale=params["speed_scale"],
+            time_law=params["time_law"],
+            end_tangents=params["end_tangents"],
         )
-        previous = svc.counter_masses
-        changed = body.counter_masses is not None and body.counter_masses != previous
-        if changed:
-            svc.set_counter_masses(body.counter_masses)
-        stored = params | {
-            "program_name": program.name,
-            "duration_s": trajectory.duration_s,
-            "n_samples_planned": trajectory.n_samples,
-            "rate_hz": svc.controller.rate_hz,
-            "driver": svc.settings.driver,
-        }
-        run_id = svc.store.create_run(
-            program_id=body.program_id, robot=svc.settings.robot, params=stored
+        run_id = svc.runs.launch(
+            program_id=body.program_id,
+            program_name=program.name,
+            trajectory=trajectory,
+            params=params,
+            repetitions=body.repetitions,
+            counter_masses=body.counter_masses,
         )
-        try:
-            svc.controller.start_run(run_id, trajectory, repetitions=body.repetitions)
-        except Exception:
-            if changed:
-                svc.set_counter_masses(previous)
-            if svc.store.get_run(run_id).status == "planned":
-                svc.store.delete_run(run_id)  # refused before recording: leave no trace
-            raise
         return run_out(svc, svc.store.get_run(run_id))
 
 
 @router.get("/api/runs", response_model=list[RunOut])
 def list_runs(
     svc: Svc,
-    program_id: Annotated[int | None, Query(ge=1)] = None,
+    program_id: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None,
     status: Annotated[RunStatus | None, Query()] = None,
     limit: Annotated[int | None, Query(ge=1, le=10_000)] = None,
 ) -> list[dict[str, Any]]:
@@ -292,12 +292,19 @@ def list_runs(
 
 @router.get("/api/runs/compare", response_model=CompareOut)
 def compare(
-    a: Annotated[int, Query(ge=1, description="run under test, e.g. balanced")],
-    b: Annotated[int, Query(ge=1, description="reference run, e.g. unbalanced")],
+    a: Annotated[int, Query(ge=1, le=MAX_ID, description="run under test, e.g. balanced")],
+    b: Annotated[int, Query(ge=1, le=MAX_ID, description="reference run, e.g. unbalanced")],
     svc: Svc,
+    strict: Annotated[
+        bool, Query(description="refuse (409) when either run's loop timing degraded")
+    ] = False,
 ) -> dict[str, Any]:
     """Percent reduction of every summary metric from run ``b`` to run ``a``:
-    ``(b - a) / b * 100`` (positive: ``a`` is lower), as the paper reports balancing gains."""
+    ``(b - a) / b * 100`` (positive: ``a`` is lower), as the paper reports balancing gains.
+
+    ``timing_warnings`` names a run whose control loop missed cycles or woke late past the
+    thresholds (``summary.timing``): its torques are not those of the plan, so the comparison
+    is suspect; with ``strict=true`` such a comparison is refused (409)."""
     ra, rb = svc.store.get_run(a), svc.store.get_run(b)
     for r in (ra, rb):
         if r.summary is None:
@@ -308,21 +315,25 @@ def compare(
                 where=f"run {r.id}",
             )
     assert ra.summary is not None and rb.summary is not None
+    warnings = [w for w in (timing_warning(r.id, r.summary) for r in (ra, rb)) if w]
+    if strict and warnings:
+        raise ConflictError("; ".join(warnings), value=[r.id for r in (ra, rb)], where="timing")
     return {
         "a": run_out(svc, ra),
         "b": run_out(svc, rb),
         "reduction_percent": compare_runs(ra.summary, rb.summary),
+        "timing_warnings": warnings,
     }
 
 
 @router.get("/api/runs/{run_id}", response_model=RunOut)
-def get_run(run_id: int, svc: Svc) -> dict[str, Any]:
+def get_run(run_id: PathId, svc: Svc) -> dict[str, Any]:
     """One run: status, parameters, summary (once ended) and live progress (while active)."""
     return run_out(svc, svc.store.get_run(run_id))
 
 
 @router.get("/api/runs/{run_id}/samples", responses={200: {"content": {"text/csv": {}}}})
-def run_samples(run_id: int, svc: Svc) -> StreamingResponse:
+def run_samples(run_id: PathId, svc: Svc) -> StreamingResponse:
     """The run's samples as CSV (header ``seq,t_s,q_q11_rad,...,Fz_N,...``), streamed."""
     chunks = svc.store.samples_csv(run_id)
     return StreamingResponse(
@@ -333,7 +344,7 @@ def run_samples(run_id: int, svc: Svc) -> StreamingResponse:
 
 
 @router.delete("/api/runs/{run_id}", status_code=204, dependencies=[Depends(require_operator)])
-def delete_run(run_id: int, svc: Svc) -> Response:
+def delete_run(run_id: PathId, svc: Svc) -> Response:
     """Delete an ended run and its samples (409 while it runs)."""
     svc.store.delete_run(run_id)
     return Response(status_code=204)
@@ -353,7 +364,7 @@ def _run_command(svc: Services, run_id: int, what: str) -> dict[str, Any]:
 @router.post(
     "/api/runs/{run_id}/pause", response_model=RunOut, dependencies=[Depends(require_control)]
 )
-def pause_run(run_id: int, svc: Svc) -> dict[str, Any]:
+def pause_run(run_id: PathId, svc: Svc) -> dict[str, Any]:
     """Decelerate along the path and hold (status ``paused``)."""
     return _run_command(svc, run_id, "pause")
 
@@ -361,7 +372,7 @@ def pause_run(run_id: int, svc: Svc) -> dict[str, Any]:
 @router.post(
     "/api/runs/{run_id}/resume", response_model=RunOut, dependencies=[Depends(require_control)]
 )
-def resume_run(run_id: int, svc: Svc) -> dict[str, Any]:
+def resume_run(run_id: PathId, svc: Svc) -> dict[str, Any]:
     """Continue a paused run from where it stopped."""
     return _run_command(svc, run_id, "resume")
 
@@ -369,6 +380,6 @@ def resume_run(run_id: int, svc: Svc) -> dict[str, Any]:
 @router.post(
     "/api/runs/{run_id}/stop", response_model=RunOut, dependencies=[Depends(require_control)]
 )
-def stop_run(run_id: int, svc: Svc) -> dict[str, Any]:
+def stop_run(run_id: PathId, svc: Svc) -> dict[str, Any]:
     """Decelerate and end the run as ``stopped``."""
     return _run_command(svc, run_id, "stop")

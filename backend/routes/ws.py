@@ -9,8 +9,10 @@ skipped. The loop never waits for a client and clients never wait for each other
 runs below 90 % of its target rate (the CPU is starved), every stream sends at half its rate:
 the event loop then holds the interpreter lock less and the control loop gets it back.
 
-Messages from the client (optional, JSON): ``{"type": "set_rate", "rate_hz": 10}`` changes the
-rate, ``{"type": "ping"}`` is answered by ``{"type": "pong", "t": ...}``. Anything else gets
+Messages from the client (optional, JSON text): ``{"type": "set_rate", "rate_hz": 10}`` changes
+the rate (1 Hz up to the loop's rate, at most 200 Hz), ``{"type": "ping"}`` is answered by
+``{"type": "pong", "t": ...}``. Anything else -- a binary frame, text that is not JSON or nested
+too deeply, a message that is not an object, an unknown type, a rate out of range -- gets
 ``{"type": "error", "error": {...}}`` (the same error object as HTTP 4xx bodies) and the stream
 goes on. A bad ``rate_hz`` in the URL gets that error message and close code 1008.
 """
@@ -20,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import math
 from collections.abc import AsyncGenerator
 from typing import Any, cast
@@ -33,11 +36,16 @@ from backend.snapshot import LoopStats, StateSnapshot
 from forbal_core.errors import ForbalError, LimitError
 
 router = APIRouter(tags=["stream"])
+log = logging.getLogger(__name__)
 
 #: Close code for a policy violation (bad parameters), RFC 6455.
 CLOSE_POLICY = 1008
 #: Longest client message accepted, characters.
 MAX_CLIENT_MESSAGE = 4096
+#: Slowest stream rate a client may ask for, Hz (slower would look like a dead stream).
+MIN_RATE_HZ = 1.0
+#: Fastest stream rate, Hz (also never faster than the control loop).
+MAX_RATE_HZ = 200.0
 #: Below this fraction of its target rate the loop counts as late and streams halve their rate.
 LATE_FRACTION = 0.9
 _LATE_MIN_CYCLES = 100  # the loop's rate is not meaningful before its window fills a little
@@ -45,26 +53,40 @@ _LATE_MIN_CYCLES = 100  # the loop's rate is not meaningful before its window fi
 
 def parse_rate(raw: Any, *, default_hz: float | None, max_hz: float) -> float:
     """A stream rate from the query or a client message (``default_hz`` when ``raw`` is None,
-    capped at ``max_hz``).
+    brought into the range).
+
+    The range is [:data:`MIN_RATE_HZ`, min(:data:`MAX_RATE_HZ`, ``max_hz``)]: ``max_hz`` is the
+    loop's rate (no stream is faster than the states it sends).
 
     Raises:
-        LimitError: Not a number in (0, max_hz], or missing without a default.
+        LimitError: Not a number in the range (the message names it), or missing without a
+            default.
     """
+    top = max(MIN_RATE_HZ, min(MAX_RATE_HZ, max_hz))
     if raw is None and default_hz is not None:
-        return min(default_hz, max_hz)
-    try:
-        rate = float(raw)
-    except (TypeError, ValueError):
-        rate = math.nan
-    if not (math.isfinite(rate) and 0.0 < rate <= max_hz):
+        return min(max(default_hz, MIN_RATE_HZ), top)
+    rate = math.nan
+    if not isinstance(raw, bool):
+        try:
+            rate = float(raw)
+        except (TypeError, ValueError, OverflowError):
+            rate = math.nan
+    if not (math.isfinite(rate) and MIN_RATE_HZ <= rate <= top):
+        numeric = isinstance(raw, (int, float)) and not isinstance(raw, bool)
         raise LimitError(
-            f"rate_hz = {raw!r} is outside (0, {max_hz:g}] Hz (the stream's rate is at most "
-            "the control loop's)",
-            value=raw if isinstance(raw, (int, float)) else str(raw),
-            allowed=(0.0, max_hz),
+            f"rate_hz = {_short(raw)} is outside [{MIN_RATE_HZ:g}, {top:g}] Hz (at least "
+            f"{MIN_RATE_HZ:g} Hz, at most {MAX_RATE_HZ:g} Hz and the control loop's rate)",
+            value=raw if numeric else _short(raw),
+            allowed=(MIN_RATE_HZ, top),
             where="rate_hz",
         )
     return rate
+
+
+def _short(raw: Any, limit: int = 40) -> str:
+    """``repr(raw)``, cut to ``limit`` characters (an error never echoes a whole message)."""
+    text = repr(raw)
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def is_late(loop: LoopStats) -> bool:
@@ -119,11 +141,27 @@ class _Session:
 
     async def receive_messages(self) -> None:
         while True:
-            text = await self.ws.receive_text()
+            message = await self.ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
             try:
+                text = message.get("text")
+                if text is None:
+                    size = len(message.get("bytes") or b"")
+                    raise LimitError(
+                        f"binary frame of {size} bytes: this stream reads JSON text messages",
+                        value=size,
+                        allowed=["set_rate", "ping"],
+                        where="message",
+                    )
                 await self._handle(text)
             except ForbalError as exc:
                 await self.ws.send_text(_error(exc))
+            except Exception as exc:  # a bug must not end a viewer's stream
+                log.exception("state stream: client message %r", message.get("text", "")[:200])
+                await self.ws.send_text(
+                    _error(ForbalError(f"message not handled: {type(exc).__name__}: {exc}"))
+                )
 
     async def _handle(self, text: str) -> None:
         if len(text) > MAX_CLIENT_MESSAGE:
@@ -141,6 +179,12 @@ class _Session:
                 value=text[:80],
                 where="message",
             ) from exc
+        except RecursionError:
+            raise LimitError(
+                "message is nested too deeply to read (a flat JSON object is expected)",
+                value=text[:80],
+                where="message",
+            ) from None
         kind = msg.get("type") if isinstance(msg, dict) else None
         if kind == "set_rate":
             self.rate_hz = parse_rate(msg.get("rate_hz"), default_hz=None, max_hz=self.max_hz)

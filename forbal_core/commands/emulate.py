@@ -10,9 +10,12 @@ import time
 from types import FrameType
 
 from forbal_core.commands._common import add_robot_option
+from forbal_core.commands.emulate_ft import add_ft_options, check_ft_options, describe, ft_emulator
 from forbal_core.drivers.emulator import SWITCH_INTERVAL_S, BusEmulator
 from forbal_core.drivers.emulator_faults import CAUSES, FaultSpecError, parse_faults
+from forbal_core.drivers.ft.emulator import FtEmulator, arm_load
 from forbal_core.drivers.tables import BAUD_RATES
+from forbal_core.dynamics import dynamics_model
 from forbal_core.errors import DriverError, RobotConfigError
 from forbal_core.robot import Robot, load_robot
 
@@ -76,13 +79,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--baud",
         type=int,
-        default=1_000_000,
-        help=f"bus rate, one of {', '.join(str(b) for b in EMULATED_BAUDS)} (default "
-        "1000000); every servo starts at it. A pty ignores the host's baud setting: only "
-        f"--wire-timing uses this rate. dynamixel-sdk cannot set {refused} "
-        "(PortHandler.setBaudRate returns False, getCFlagBaud lacks it): the SDK cannot use it "
-        "on a real U2D2 and the Dynamixel driver refuses it, though on the pty an SDK port left "
-        "at another rate still talks to the emulator",
+        default=None,
+        help=f"bus rate, one of {', '.join(str(b) for b in EMULATED_BAUDS)} (default: the "
+        "robot file's [bus] baud); every servo starts at it. As on a wire, a servo answers "
+        "only when the host's side of the pty is set to the servo's own Baud Rate (a servo "
+        "moved to another rate, e.g. by forbal servos, answers there), and --wire-timing uses "
+        f"the host's rate. dynamixel-sdk cannot set {refused} (PortHandler.setBaudRate returns "
+        "False, getCFlagBaud lacks it): the SDK cannot use it and the Dynamixel driver "
+        "refuses it",
     )
     parser.add_argument(
         "--wire-timing",
@@ -110,6 +114,15 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--stats-every", type=float, default=0.0, metavar="S", help="print bus counters every S s"
     )
+    parser.add_argument(
+        "--ft-link",
+        default=None,
+        metavar="PATH",
+        help="also emulate the Robotous RFT force/torque sensor under the base on a pty linked "
+        "here; it reads the simulated arm's base wrench (the --ft-* options as for forbal "
+        "emulate-ft; docs/ft-sensor.md)",
+    )
+    add_ft_options(parser, "ft-")
     parser.set_defaults(func=run)
 
 
@@ -122,13 +135,17 @@ def run(args: argparse.Namespace) -> int:
         RobotConfigError: ``--counter-masses`` is not a set of the robot file.
     """
     robot = load_robot(args.robot)
+    baud = robot.bus.baud if args.baud is None else args.baud
     # Checked before the emulator starts: a bad value would otherwise surface only after the
     # physics process has spawned (about 1 s), as that process's error.
-    check_options(robot, baud=args.baud, faults=args.faults, counter_masses=args.counter_masses)
+    check_options(robot, baud=baud, faults=args.faults, counter_masses=args.counter_masses)
+    if args.ft_link:
+        check_ft_options(args, "ft-")
     emu = BusEmulator(
         robot,
         link_path=args.link,
-        baud=args.baud,
+        baud=baud,
+        follow_host_baud=True,
         wire_timing=args.wire_timing,
         poll=args.poll,
         faults=args.faults,
@@ -142,20 +159,34 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _terminate)  # even if started with SIGINT ignored (&)
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # the bus thread gets the GIL promptly
     emu.start()
+    ft: FtEmulator | None = None
+    if args.ft_link:
+        # the sensor reads the very arm the servos move: its state and its counter masses
+        load = arm_load(emu.joint_state, dynamics_model(robot, args.counter_masses))
+        try:
+            ft = ft_emulator(args, prefix="ft-", link=args.ft_link, load=load).start()
+        except BaseException:
+            emu.stop()
+            raise
+        print(f"forbal emulate: F/T sensor {describe(ft)}", flush=True)
     ids = ", ".join(f"{j}={robot.servo(j).id}" for j in robot.joint_names)
     print(
         f"forbal emulate: {robot.name} servos ({ids}) on {emu.port_path} -> "
-        f"{emu.slave_path}, {args.baud} baud"
+        f"{emu.slave_path}, {baud} baud"
         + (", wire timing" if args.wire_timing else "")
         + (", polling" if args.poll else "")
         + (f", faults {args.faults!r}" if args.faults else ""),
         flush=True,
     )
     last = time.monotonic()
-    seen = 0
+    seen = ft_seen = 0
     try:
-        while emu.running:
+        while emu.running and (ft is None or ft.running):
             time.sleep(0.1)
+            if ft is not None:
+                for event in ft.events[ft_seen:]:
+                    print(f"forbal emulate: F/T {event}", flush=True)
+                ft_seen = len(ft.events)
             st = emu.stats()
             events = st.pop("events")
             for event in events[seen:]:  # faults fired, ID changes
@@ -167,7 +198,12 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        if ft is not None:
+            ft.stop()
         emu.stop()
+    if ft is not None and ft.error is not None:
+        print(f"forbal emulate: F/T sensor stopped by {ft.error!r}", file=sys.stderr)
+        return 1
     if emu.error is not None:
         print(f"forbal emulate: stopped by {emu.error!r}", file=sys.stderr)
         return 1

@@ -15,11 +15,11 @@ import numpy as np
 
 from forbal_core.commands._common import add_json_option, format_table, print_json
 from forbal_core.dynamics import inverse_dynamics
-from forbal_core.paper_trajectories import load_paper_trajectory, parse_paper_name
+from forbal_core.paper_trajectories import load_paper_trajectory, parse_paper_spec
 from forbal_core.programs import Program, check_program, problem_location
 from forbal_core.programs_io import load_program
 from forbal_core.robot import Robot, load_robot
-from forbal_core.trajectory import SPACES, TANGENT_METHODS, TrajectoryCheck
+from forbal_core.trajectory import END_TANGENTS, SPACES, TANGENT_METHODS, TIME_LAWS, TrajectoryCheck
 
 #: Text mode lists at most this many waypoints and problems (JSON lists all).
 MAX_ROWS = 40
@@ -39,7 +39,8 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "source",
         metavar="FILE",
-        help="waypoint file (.csv or .json) or a paper trajectory, e.g. paper:forbal2:4",
+        help="waypoint file (.csv or .json) or a paper trajectory: paper:forbal2:4 (the "
+        "authors' script) or paper:forbal2:4:text (the paper's text)",
     )
     p.add_argument(
         "--robot",
@@ -61,7 +62,24 @@ def register(subparsers: Any) -> None:
         "--speed", type=float, default=1.0, metavar="X", help="playback speed factor (1.0)"
     )
     p.add_argument(
-        "--tangents", choices=TANGENT_METHODS, default="catmull-rom", help="spline tangents"
+        "--tangents",
+        choices=TANGENT_METHODS,
+        default="catmull-rom",
+        help="interior spline tangents",
+    )
+    p.add_argument(
+        "--time-law",
+        choices=TIME_LAWS,
+        default=None,
+        help="keep-duration (the motion lasts the program time, the authors') or extend "
+        "(lasts T + t_a); default: the file's, else extend",
+    )
+    p.add_argument(
+        "--end-tangents",
+        choices=END_TANGENTS,
+        default=None,
+        help="zero (start and end at rest, the authors') or estimated; default: the file's, "
+        "else estimated",
     )
     add_json_option(p)
     p.set_defaults(func=run)
@@ -70,8 +88,8 @@ def register(subparsers: Any) -> None:
 def load_source(source: str, robot: str | None) -> tuple[Program, Robot]:
     """The program named by ``source`` (a file or ``paper:<robot>:<n>``) and the robot to use."""
     if source.lower().startswith("paper:"):
-        variant, number = parse_paper_name(source)
-        program = load_paper_trajectory(variant, number)
+        variant, number, reading = parse_paper_spec(source)
+        program = load_paper_trajectory(variant, number, reading=reading)
     else:
         rob = load_robot(robot) if robot else None
         program = load_program(source, robot=rob)
@@ -132,6 +150,8 @@ def summary(program: Program, robot: Robot, result: TrajectoryCheck) -> dict[str
         dt_s=traj.dt_s,
         speed_scale=traj.speed_scale,
         tangents=traj.tangents,
+        time_law=traj.time_law,
+        end_tangents=traj.end_tangents,
         duration_s=traj.duration_s,
         samples=traj.n_samples,
     )
@@ -178,9 +198,9 @@ def print_text(s: dict[str, Any]) -> None:
     if "samples" in s:
         state = "feasible" if s["feasible"] else f"INFEASIBLE ({len(s['problems'])} problems)"
         print(
-            f"{s['interpolation']} interpolation ({s['tangents']}), program "
-            f"{s['program_duration_s']:g} s -> motion {s['duration_s']:g} s "
-            f"(t_a = {s['accel_time_s']:g} s, speed x{s['speed_scale']:g}), "
+            f"{s['interpolation']} interpolation ({s['tangents']}, {s['end_tangents']} end "
+            f"tangents), program {s['program_duration_s']:g} s -> motion {s['duration_s']:g} s "
+            f"({s['time_law']}, t_a = {s['accel_time_s']:g} s, speed x{s['speed_scale']:g}), "
             f"{s['samples']} samples at {s['dt_s']:g} s: {state}"
         )
     for p in s["problems"][:MAX_ROWS]:
@@ -242,6 +262,8 @@ def run(args: argparse.Namespace) -> int:
         dt_s=args.dt,
         speed_scale=args.speed,
         tangents=args.tangents,
+        time_law=args.time_law,
+        end_tangents=args.end_tangents,
     )
     s = summary(program, robot, result)
     if args.json:

@@ -29,7 +29,7 @@ import importlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -255,6 +255,24 @@ def goal_within_limits(robot: Robot, q_rad: ArrayLike, *, tol_rad: float = 1e-12
 # ------------------------------------------------------------------------------------ driver
 
 
+@runtime_checkable
+class SwitchesCounterMasses(Protocol):
+    """Optional capability: the driver's physical counter masses can be switched (the
+    simulator; on hardware the rings are mounted by hand)."""
+
+    def set_counter_masses(self, counter_masses: Any) -> None:
+        """Switch the arm's counter masses (a set name, ``none`` or masses per link, kg)."""
+        ...
+
+
+@runtime_checkable
+class ReportsConnect(Protocol):
+    """Optional capability: the driver keeps a report of its last ``connect()`` (the
+    Dynamixel driver: port, latency timer, servos, notes), None before the first."""
+
+    report: Any
+
+
 class Driver(abc.ABC):
     """A connection to one arm (simulated or real). See the module docstring for the contract.
 
@@ -333,6 +351,12 @@ class Driver(abc.ABC):
     def reboot(self, joint: str | None = None) -> None:
         """Reboot one servo (or all if None) to clear latched hardware errors; torque is off
         afterwards."""
+
+    def carried_rate(self, requested_hz: float) -> tuple[float, str | None]:
+        """The loop rate this driver's link carries, for a requested one: ``(rate_hz,
+        message)``, the message saying why a lower rate was chosen (None: kept). A driver
+        without a bus limit keeps every rate."""
+        return float(requested_hz), None
 
     # -- helpers for implementations
     def _joint_index(self, joint: str) -> int:

@@ -37,6 +37,7 @@ import logging
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -52,7 +53,11 @@ from forbal_core.drivers.base import (
     NotConnectedError,
 )
 from forbal_core.drivers.dynamixel_bus import RX_SPIN_S, RX_WAIT_S, DxlBus, Reply
-from forbal_core.drivers.dynamixel_latency import PortInfo
+from forbal_core.drivers.dynamixel_latency import (
+    SYSFS_USB_SERIAL,
+    PortInfo,
+    expected_latency_ms,
+)
 from forbal_core.drivers.dynamixel_setup import ConnectReport, ServoSetup
 from forbal_core.drivers.dynamixel_state import (
     SLOW_GROUPS,
@@ -64,6 +69,7 @@ from forbal_core.drivers.dynamixel_state import (
     hardware_error,
     joint_state,
 )
+from forbal_core.drivers.dynamixel_timing import CycleBudget, carried_rate, cycle_budget
 from forbal_core.errors import DriverError, LimitError
 from forbal_core.robot import Robot, Servo
 
@@ -87,7 +93,9 @@ class DynamixelDriver(Driver):
     Args:
         robot: The robot model (servo IDs, models, directions, gains, joint limits).
         port: Serial port (``/dev/ttyUSB0``, ``/dev/serial/by-id/...``, the emulator's link).
-        baud: Bits per second (the servos' Baud Rate register; 1 M is the factory-free choice).
+        baud: Bits per second, the servos' Baud Rate register (default: the robot file's
+            ``[bus] baud``; the authors' arm runs at 115200, which caps Forbal-5 near 57 Hz:
+            :meth:`cycle_budget`; ``forbal servos migrate`` moves a bus to 1 Mbps).
         retries: Extra attempts per transfer (total 1 + retries) before a :class:`CommError`.
         watchdog_ms: Bus Watchdog period while torque is on, 20 ms steps, 0 = off.
         slow_every: Read one slow group (voltage/temperature, hardware error, torque enable,
@@ -105,6 +113,8 @@ class DynamixelDriver(Driver):
         rx_spin_s: Poll (instead of sleeping) from this long before to this long after the
             time a Sync Read reply can be complete at the bus rate, s; 0 = always sleep until
             the bytes come (:mod:`.dynamixel_port`).
+        sysfs: Root of the usb-serial sysfs tree where the latency timer is looked up (a
+            parameter for tests).
     """
 
     def __init__(
@@ -112,7 +122,7 @@ class DynamixelDriver(Driver):
         robot: Robot,
         *,
         port: str,
-        baud: int = 1_000_000,
+        baud: int | None = None,
         retries: int = 2,
         watchdog_ms: int = 100,
         slow_every: int = 5,
@@ -122,6 +132,7 @@ class DynamixelDriver(Driver):
         reboot_wait_s: float = 3.0,
         rx_wait_s: float = RX_WAIT_S,
         rx_spin_s: float = RX_SPIN_S,
+        sysfs: Path = SYSFS_USB_SERIAL,
     ) -> None:
         super().__init__(robot)
         if not 0 <= watchdog_ms <= 127 * WATCHDOG_UNIT_MS:
@@ -135,14 +146,16 @@ class DynamixelDriver(Driver):
             raise DriverError(
                 f"slow_every = {slow_every} must be >= 1", value=slow_every, allowed=">= 1"
             )
+        self.sysfs = Path(sysfs)
         self.bus = DxlBus(
             port,
-            baud,
+            robot.bus.baud if baud is None else int(baud),
             retries=retries,
             latency_margin_ms=latency_margin_ms,
             set_latency_timer=set_latency_timer,
             rx_wait_s=rx_wait_s,
             rx_spin_s=rx_spin_s,
+            sysfs=self.sysfs,
         )
         self.watchdog_ms = int(watchdog_ms)
         self.slow_every = int(slow_every)
@@ -152,6 +165,8 @@ class DynamixelDriver(Driver):
         self._servos: tuple[Servo, ...] = tuple(robot.servo(j) for j in robot.joint_names)
         self._ids = [s.id for s in self._servos]
         self._tables = tuple(setup.table_of(s) for s in self._servos)
+        # Each servo's Shutdown register (read at connect): which errors switch torque off.
+        self._shutdown = [tables.SHUTDOWN_DEFAULT] * len(self._servos)
         # The cycle converts every joint in one units call and clamps with precomputed limits:
         # per-joint calls on numpy scalars cost more than the bus transfer's own Python.
         self._joints = units.ServoGroup.of(robot)
@@ -313,6 +328,34 @@ class DynamixelDriver(Driver):
             for name, address, size in SLOW_GROUPS:
                 self._read_slow(name, address, size)
 
+    # ---------------------------------------------------------------------------- bus timing
+    def cycle_budget(self) -> CycleBudget:
+        """How long one cycle takes on this bus (:mod:`.dynamixel_timing`).
+
+        Connected: with the read style and latency timer in use. Before ``connect()``: plain
+        Sync Read (Fast Sync Read needs firmware >= 45, unknown until then) and the latency
+        the port will have (:func:`~.dynamixel_latency.expected_latency_ms`).
+        """
+        info = self.bus.info if self.connected else None
+        if info is not None:
+            latency = 0.0 if info.latency_ms is None else float(info.latency_ms)
+            fast = self._fast
+        else:
+            latency = expected_latency_ms(self.bus.port, sysfs=self.sysfs)
+            fast = False
+        return cycle_budget(
+            len(self._ids),
+            self.bus.baud,
+            fast_sync_read=fast,
+            latency_ms=latency,
+            slow_every=self.slow_every,
+        )
+
+    def carried_rate(self, requested_hz: float) -> tuple[float, str | None]:
+        """``requested_hz`` if the bus carries it, else a lower rate and why
+        (:func:`~.dynamixel_timing.carried_rate`)."""
+        return carried_rate(requested_hz, self.cycle_budget())
+
     # ------------------------------------------------------------------------------ internals
     def _require(self) -> None:
         if not self.connected:
@@ -342,6 +385,9 @@ class DynamixelDriver(Driver):
                 for k, s in enumerate(self._servos):
                     self._limits[k] = setup.configure_eeprom(bus, self.robot, s, notes)
                     gains, clamped = setup.configure_ram(bus, s)
+                    self._shutdown[k] = bus.read(
+                        s.id, self._tables[k].address("shutdown"), 1
+                    ).value()
                     notes.extend(clamped)
                     setups.append(
                         ServoSetup(
@@ -361,9 +407,11 @@ class DynamixelDriver(Driver):
             raise
         finally:
             self._configuring = False
-        for servo, bits in zip(self._servos, self._status.values["hardware_error"], strict=True):
+        for k, (servo, bits) in enumerate(
+            zip(self._servos, self._status.values["hardware_error"], strict=True)
+        ):
             if bits:
-                notes.append(hardware_error(servo, int(bits)).message)
+                notes.append(hardware_error(servo, int(bits), shutdown=self._shutdown[k]).message)
         return ConnectReport(
             port=info,
             baud=bus.baud,
@@ -431,7 +479,10 @@ class DynamixelDriver(Driver):
         self._status.store(name, replies, self._ids, now)
         if not self._configuring:
             fault = self._status.fault(
-                self._servos, watchdog_ms=self.watchdog_ms, torque_cmd=self._torque_cmd
+                self._servos,
+                watchdog_ms=self.watchdog_ms,
+                torque_cmd=self._torque_cmd,
+                shutdown=self._shutdown,
             )
             if fault is not None:
                 raise fault
@@ -446,7 +497,7 @@ class DynamixelDriver(Driver):
                 self._status.set("hardware_error", k, bits)
                 self._status.read_t_s["hardware_error"] = time.monotonic()
                 if not self._configuring:
-                    raise hardware_error(servo, bits)
+                    raise hardware_error(servo, bits, shutdown=self._shutdown[k])
 
     def _wait_for(self, sid: int) -> None:
         deadline = time.monotonic() + self.reboot_wait_s

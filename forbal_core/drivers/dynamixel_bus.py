@@ -19,8 +19,10 @@ import os
 import termios
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TypeVar
 
 import dynamixel_sdk as sdk
@@ -28,7 +30,7 @@ import dynamixel_sdk.port_handler as sdk_port_handler
 import serial
 
 from forbal_core.drivers.base import CommError, PortGoneError
-from forbal_core.drivers.dynamixel_latency import PortInfo, configure_latency
+from forbal_core.drivers.dynamixel_latency import SYSFS_USB_SERIAL, PortInfo, configure_latency
 from forbal_core.drivers.dynamixel_packets import (
     AttemptFailedError,
     Reply,
@@ -94,6 +96,7 @@ class DxlBus:
             polling); see :class:`~.dynamixel_port.TimedPortHandler`.
         rx_spin_s: Poll from this long before to this long after the expected end of a Sync
             Read reply instead of sleeping, s (0 = always sleep until bytes come).
+        sysfs: Root of the usb-serial sysfs tree (where the latency timer is looked up).
 
     Attributes:
         stats: Transfer counters.
@@ -103,13 +106,14 @@ class DxlBus:
     def __init__(
         self,
         port: str,
-        baud: int = 1_000_000,
+        baud: int,
         *,
         retries: int = 2,
         latency_margin_ms: int | None = None,
         set_latency_timer: bool = True,
         rx_wait_s: float = RX_WAIT_S,
         rx_spin_s: float = RX_SPIN_S,
+        sysfs: Path = SYSFS_USB_SERIAL,
     ) -> None:
         if retries < 0:
             raise DriverError(f"retries = {retries} must be >= 0", value=retries, allowed=">= 0")
@@ -123,6 +127,7 @@ class DxlBus:
         self.set_latency_timer = set_latency_timer
         self.rx_wait_s = float(rx_wait_s)
         self.rx_spin_s = float(rx_spin_s)
+        self.sysfs = Path(sysfs)
         self.stats = BusStats()
         self.info: PortInfo | None = None
         self._handler: Any = None
@@ -145,7 +150,10 @@ class DxlBus:
                 where="baud",
             )
         info = configure_latency(
-            self.port, set_timer=self.set_latency_timer, margin_ms=self.latency_margin_ms
+            self.port,
+            set_timer=self.set_latency_timer,
+            margin_ms=self.latency_margin_ms,
+            sysfs=self.sysfs,
         )
         handler = TimedPortHandler(info.device, rx_wait_s=self.rx_wait_s, spin_s=self.rx_spin_s)
         try:
@@ -166,6 +174,7 @@ class DxlBus:
                 set_timer=self.set_latency_timer,
                 margin_ms=self.latency_margin_ms,
                 serial_port=handler.ser,
+                sysfs=self.sysfs,
             )
         self._handler = handler
         self._ph = sdk.PacketHandler(2.0)
@@ -353,9 +362,10 @@ class DxlBus:
             # attempt may have ended at a healthy servo's damaged reply before the silent one's.
             silent = self.find_silent(ids)
             if silent is not None:
+                # (the attempts' own culprit is left out: the ping is the better witness)
+                detail = exc.message.removeprefix(f"servo {exc.servo_id}: ")
                 raise CommError(
-                    f"servo {silent} stopped answering ({what} failed: {exc.message})",
-                    servo_id=silent,
+                    f"servo {silent} stopped answering ({detail})", servo_id=silent
                 ) from exc
             raise
 
@@ -386,6 +396,7 @@ class DxlBus:
             raise PortGoneError(f"{what}: the serial port {self.port!r} is closed", where="port")
         n = 1 + (self.retries if retries is None else retries)
         failure: AttemptFailedError | None = None
+        blamed: Counter[int] = Counter()
         with self._lock:
             for k in range(n):
                 self.stats.transfers += 1
@@ -395,13 +406,26 @@ class DxlBus:
                     return attempt()
                 except AttemptFailedError as exc:
                     failure = exc
+                    if exc.servo_id is not None:
+                        blamed[exc.servo_id] += 1
                     self.stats.last_failure = exc.text
                     self._check_port_exists(what)
                     self._drain()
             self.stats.failures += 1
         assert failure is not None
-        culprit = failure.servo_id if failure.servo_id is not None else dxl_id
-        raise CommError(f"{what} failed after {n} attempts: {failure.text}", servo_id=culprit)
+        # The last attempt's culprit, else the servo most attempts blamed (random faults may
+        # leave the last attempt without one), else the addressed servo.
+        culprit = failure.servo_id
+        if culprit is None and blamed:
+            culprit = blamed.most_common(1)[0][0]
+        if culprit is None:
+            culprit = dxl_id
+        text = f"{what} failed after {n} attempts: {failure.text}"
+        if culprit is None:
+            text += " (no reply showed which servo failed)"
+        elif f"servo {culprit}" not in text:
+            text = f"servo {culprit}: {text}"
+        raise CommError(text, servo_id=culprit)
 
     def _sdk(self, fn: Callable[..., T], *args: Any) -> T:
         """Call into the SDK; a pyserial/OS error means the port is gone."""

@@ -28,6 +28,7 @@ from typing import Any
 import dynamixel_sdk.port_handler as sdk_port_handler
 
 from forbal_core.drivers.base import PortGoneError
+from forbal_core.errors import DriverError
 
 log = logging.getLogger(__name__)
 
@@ -189,3 +190,80 @@ def _read_int(path: Path) -> int | None:
         return int(path.read_text().strip())
     except (OSError, ValueError):
         return None
+
+
+def latency_timer_file(port: str, *, sysfs: Path = SYSFS_USB_SERIAL) -> Path | None:
+    """The sysfs latency-timer file of ``port`` (symlinks resolved), None for a port without
+    one (a pty, a native UART).
+
+    Raises:
+        PortGoneError: Nothing exists at ``port``.
+    """
+    device = resolve_port(port)
+    return None if is_pty(device) else latency_file(device, sysfs=sysfs)
+
+
+def expected_latency_ms(port: str, *, sysfs: Path = SYSFS_USB_SERIAL) -> float:
+    """The USB latency the driver will run with on ``port``, ms, known before connecting: 0
+    without a latency timer (pty, native UART, or a port not there yet); the target 1 ms if the
+    timer is there already or its file is writable (``connect()`` will set it); else the
+    timer's present value."""
+    try:
+        path = latency_timer_file(port, sysfs=sysfs)
+    except PortGoneError:
+        return 0.0
+    if path is None:
+        return 0.0
+    now = _read_int(path)
+    if now is None or now <= TARGET_LATENCY_MS or os.access(path, os.W_OK):
+        return float(TARGET_LATENCY_MS)
+    return float(now)
+
+
+def set_latency_timer(
+    port: str,
+    ms: int = TARGET_LATENCY_MS,
+    *,
+    sysfs: Path = SYSFS_USB_SERIAL,
+    dry_run: bool = False,
+) -> str:
+    """Write ``ms`` into the latency timer of ``port`` (``dry_run``: say what would be written).
+
+    Returns:
+        What was found and done, for the operator.
+
+    Raises:
+        PortGoneError: Nothing exists at ``port``.
+        DriverError: ``ms`` outside 1..255, or the file cannot be written (the message gives
+            the ``sudo`` command and the udev rule).
+    """
+    if not 1 <= ms <= 255:
+        raise DriverError(
+            f"latency timer {ms} ms outside 1..255", value=ms, allowed=(1, 255), where="ms"
+        )
+    path = latency_timer_file(port, sysfs=sysfs)
+    if path is None:
+        return f"{port}: no USB latency timer (a pty or a native UART): nothing to set"
+    before = _read_int(path)
+    if before == ms:
+        return f"{path}: {before} ms already"
+    if dry_run:
+        return f"would write {ms} to {path} (now {before} ms)"
+    try:
+        path.write_text(f"{ms}\n")
+    except OSError as exc:
+        raise DriverError(
+            f"cannot write {path} ({exc.strerror or exc}): run `echo {ms} | sudo tee {path}`, "
+            f"and for good put `{UDEV_RULE}` into {UDEV_RULE_PATH} (docs/hardware.md)",
+            value=str(path),
+            where="latency_timer",
+        ) from exc
+    after = _read_int(path)
+    if after != ms:
+        raise DriverError(
+            f"{path} reads {after} ms after writing {ms}",
+            value=after,
+            allowed=ms,
+            where="latency_timer",
+        )
+    return f"{path}: {before} -> {after} ms"

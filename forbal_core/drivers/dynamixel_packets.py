@@ -129,7 +129,8 @@ def fast_sync_read_once(
     """One Fast Sync Read: the instruction, then one packet carrying every servo's block."""
     check(ph, ph.syncReadTx(h, address, size, ids, len(ids), True), 0, None, "fast sync read")
     packet, result = ph.rxPacket(h, True)
-    check(ph, result, 0, None, "fast sync read reply")
+    if result != sdk.COMM_SUCCESS:
+        check(ph, result, 0, fast_reply_culprit(bytes(packet), ids, size), "fast sync read reply")
     # Reply: header, ID 0xFE, LEN, 0x55, then per servo ERR ID DATA CRC (the last CRC is the
     # packet's): LEN = 1 + n * (size + 4).
     length = packet[5] | (packet[6] << 8)
@@ -160,6 +161,43 @@ def fast_sync_read_once(
         out[dxl_id] = Reply(raw[at + 2 : end], error)
         at = end + 2
     return out
+
+
+def fast_reply_culprit(raw: bytes, ids: Sequence[int], size: int) -> int | None:
+    """The servo whose block of a failed Fast Sync Read reply is missing or damaged.
+
+    The servos send their blocks in ID-list order, each one after the previous (e-Manual), so
+    the blocks that did arrive intact tell who broke the chain: the first servo whose block is
+    incomplete or fails its running CRC; the last servo if every block before it checks out and
+    only the packet CRC (its block's) is wrong. None if nothing arrived (the first servo is
+    silent, or the whole packet is late: a late servo delays every block after its own, and an
+    adapter may hold the packet back; the bus pings each servo then) or the bytes are not a
+    reply to this request.
+
+    Args:
+        raw: What the SDK's ``rxPacket`` returned (the partial packet after a timeout or a
+            corrupt packet).
+        ids: Servo IDs of the request, in order.
+        size: Data bytes per servo.
+    """
+    if not ids:
+        return None
+    if len(raw) < 8:  # not even header, ID, LEN and the instruction byte
+        return None
+    if raw[:3] != b"\xff\xff\xfd" or raw[4] != sdk.BROADCAST_ID:
+        return None
+    at, crc, done = 8, 0, 0
+    for k, dxl_id in enumerate(ids):
+        end = at + 2 + size
+        if len(raw) < end + 2 or raw[at + 1] != dxl_id:
+            return dxl_id
+        if k == len(ids) - 1:
+            return dxl_id  # every earlier block is intact: the packet CRC is this servo's
+        crc, done = crc16(raw[done:end], crc), end
+        if crc != raw[end] | (raw[end + 1] << 8):
+            return dxl_id
+        at = end + 2
+    return None
 
 
 #: The byte sequence that must be stuffed inside INST..params (it would read as a header).

@@ -98,10 +98,14 @@ def identify(bus: DxlBus, robot: Robot, servo: Servo) -> tuple[int, int]:
     try:
         model = bus.ping(servo.id)
     except CommError as exc:
+        if "Incorrect status packet" in exc.message:  # COMM_RX_CORRUPT on every attempt
+            why = "its replies arrive damaged: two servos with this ID?"
+        else:
+            why = "check power, cable, ID and baud rate"
         raise ConfigMismatchError(
             f"servo ID {servo.id} ({servo.joint}, {servo.model}) does not answer at {bus.baud} "
-            f"bps on {bus.port} ({exc.message}); check power, cable, ID and baud rate "
-            "(docs/hardware.md)",
+            f"bps on {bus.port} ({exc.message}); {why} `forbal servos scan --port "
+            f"{bus.port}` lists what answers at which rate (docs/hardware.md)",
             value=servo.id,
             where=where,
         ) from exc

@@ -143,13 +143,18 @@ class ServoStatus:
         *,
         watchdog_ms: int,
         torque_cmd: NDArray[np.bool_] | None,
+        shutdown: Sequence[int] | None = None,
     ) -> DriverError | None:
         """The error the last values show, if any: a latched hardware error, a fired watchdog,
-        or torque that the servo switched off by itself (commanded on, reads off)."""
+        or torque that the servo switched off by itself (commanded on, reads off).
+        ``shutdown`` is each servo's Shutdown register (63), which says whether an error
+        switched its torque off."""
         for k, servo in enumerate(servos):
             bits = int(self.values["hardware_error"][k])
             if bits:
-                return hardware_error(servo, bits)
+                return hardware_error(
+                    servo, bits, shutdown=None if shutdown is None else int(shutdown[k])
+                )
             if int(self.values["bus_watchdog"][k]) == WATCHDOG_FIRED:
                 return BusWatchdogError(
                     f"servo {servo.id} ({servo.joint}): Bus Watchdog fired (no packet for > "
@@ -168,13 +173,24 @@ class ServoStatus:
         return None
 
 
-def hardware_error(servo: Servo, bits: int) -> ServoHardwareError:
-    """The error for Hardware Error Status ``bits`` of ``servo``, cause decoded."""
+def hardware_error(servo: Servo, bits: int, *, shutdown: int | None = None) -> ServoHardwareError:
+    """The error for Hardware Error Status ``bits`` of ``servo``, cause decoded.
+
+    Whether the servo switched its torque off follows its Shutdown register (63): only the
+    error bits set there do (default 0x34 = overheating, electrical shock, overload).
+    """
     causes = ", ".join(decode_hardware_error(bits)) or "alert bit set, no cause bits"
+    mask = tables.SHUTDOWN_DEFAULT if shutdown is None else int(shutdown)
+    if bits & mask:
+        torque = f"the servo switched its torque off (Shutdown 0x{mask:02X})"
+    else:
+        torque = (
+            f"its torque stays on (Shutdown 0x{mask:02X} does not include these bits): the "
+            "servo keeps following goals"
+        )
     return ServoHardwareError(
         f"servo {servo.id} ({servo.joint}) hardware error: {causes} (Hardware Error Status "
-        f"0x{bits:02X}); the servo switched its torque off; remove the cause, then "
-        f"reboot({servo.joint!r})",
+        f"0x{bits:02X}); {torque}; remove the cause, then reboot({servo.joint!r})",
         servo_id=servo.id,
         bits=bits,
     )

@@ -27,6 +27,7 @@ import os
 import select
 import signal
 import sys
+import termios
 import threading
 import time
 import tty
@@ -58,6 +59,44 @@ SPIN_S = 150e-6
 PR_SET_TIMERSLACK = 29
 #: A partial request older than this is discarded (the servo's inter-byte timeout), s.
 RX_TIMEOUT_S = 0.05
+#: termios speed constant -> bit/s, for the rates a host can set on the pty (standard Bxxx).
+TERMIOS_BAUDS: dict[int, int] = {
+    getattr(termios, f"B{rate}"): rate
+    for rate in (
+        9600,
+        19200,
+        38400,
+        57600,
+        115200,
+        230400,
+        460800,
+        500000,
+        576000,
+        921600,
+        1000000,
+        1152000,
+        1500000,
+        2000000,
+        2500000,
+        3000000,
+        3500000,
+        4000000,
+    )
+    if hasattr(termios, f"B{rate}")
+}
+
+
+def host_line_rate(master_fd: int) -> int:
+    """The bit rate the host set on the pty (its slave side), 0 if not a standard rate.
+
+    A pty carries bytes at any rate, but the kernel keeps the slave's termios, and on Linux the
+    master side reads the same settings: so the emulator knows at what rate the host listens.
+    """
+    try:
+        speed = termios.tcgetattr(master_fd)[5]  # ospeed
+    except termios.error:
+        return 0
+    return TERMIOS_BAUDS.get(int(speed), 0)
 
 
 def _precise_timers() -> None:
@@ -76,8 +115,9 @@ class BusEmulator:
     Args:
         robot: Robot model; the servos (IDs, models) come from it.
         link_path: If given, a symlink to the pty is made there (replacing an old symlink).
-        baud: Bus rate in bit/s (a Dynamixel rate, default 1 Mbps); used for wire timing and
-            written to every servo's Baud Rate register (a servo set to another rate goes deaf).
+        baud: Bus rate in bit/s (a Dynamixel rate; default: the robot file's ``[bus] baud``);
+            used for wire timing and written to every servo's Baud Rate register (a servo set
+            to another rate goes deaf).
         wire_timing: Delay replies by the byte time of request and reply (10 bits per byte at
             ``baud``) plus each servo's Return Delay Time (2 us/unit, default 250 = 0.5 ms).
         faults: Fault spec string (:mod:`.emulator_faults`), e.g. ``"drop=0.05,close@10"``.
@@ -93,6 +133,11 @@ class BusEmulator:
             takes to wake (on this VM). Takes one CPU core: for loop-rate measurements in
             :meth:`start_process` or ``forbal emulate --poll``, not for a thread sharing the
             GIL with the host.
+        follow_host_baud: The bus runs at the rate the host set on its side of the pty
+            (:func:`host_line_rate`), as a real wire does: a servo answers only when its Baud
+            Rate register matches it, and wire timing uses it. ``baud`` is then only the
+            servos' initial rate. Off (the default): the bus is at ``baud`` whatever the host
+            set (a pty carries bytes at any rate).
     """
 
     def __init__(
@@ -100,7 +145,7 @@ class BusEmulator:
         robot: Robot,
         *,
         link_path: str | os.PathLike[str] | None = None,
-        baud: int = 1_000_000,
+        baud: int | None = None,
         wire_timing: bool = False,
         faults: str | None = None,
         counter_masses: str | dict[str, float] | None = None,
@@ -109,6 +154,7 @@ class BusEmulator:
         reboot_s: float = 0.05,
         physics: Literal["process", "inline"] = "process",
         poll: bool = False,
+        follow_host_baud: bool = False,
         _physics_link: ProcessPhysicsLink | None = None,
     ) -> None:
         if physics not in ("process", "inline"):
@@ -116,12 +162,13 @@ class BusEmulator:
         self.robot = robot
         self.physics_mode = physics
         self.poll = bool(poll)
+        self.follow_host_baud = bool(follow_host_baud)
         self._link = _physics_link
         self._own_link = False
         self._link_t0 = 0.0
         self.link_path = None if link_path is None else Path(link_path)
         self._options: dict[str, Any] = {
-            "baud": baud,
+            "baud": robot.bus.baud if baud is None else int(baud),
             "wire_timing": wire_timing,
             "faults": faults,
             "counter_masses": counter_masses,
@@ -217,7 +264,12 @@ class BusEmulator:
             # spawned here: a daemonic bus process may not have children of its own
             self._link = self._spawn_physics(t0)
             self._own_link = True
-        options = {**self._options, "physics": self.physics_mode, "poll": self.poll}
+        options = {
+            **self._options,
+            "physics": self.physics_mode,
+            "poll": self.poll,
+            "follow_host_baud": self.follow_host_baud,
+        }
         proc = ctx.Process(
             target=_child_main,
             args=(child, self.robot.model_dump(), link, options, self._link, t0),
@@ -377,6 +429,8 @@ class BusEmulator:
                 if data:
                     reader.feed(data)
                     last_rx = time.perf_counter()
+                    if self.follow_host_baud:
+                        self._follow_host(core)
             with self._lock:
                 for pkt in reader.packets():
                     start = max(last_rx, bus_free)  # when the bytes came, not when handled
@@ -400,6 +454,12 @@ class BusEmulator:
                 core.update()
                 if core.closed:
                     return
+
+    def _follow_host(self, core: BusCore) -> None:
+        rate = host_line_rate(self._master)
+        if rate != core.baud:
+            with self._lock:
+                core.baud = rate
 
     # ---------------------------------------------------------------------------- hooks
     def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:

@@ -73,6 +73,7 @@ class BusStats:
     dropped: int = 0
     corrupted: int = 0
     bad_requests: int = 0
+    collisions: int = 0  # replies of servos sharing an ID that met on the wire
     events: list[str] = field(default_factory=list)
 
 
@@ -142,7 +143,7 @@ class BusInstructions(abc.ABC):
         """Process one request; return the reply frames with their delays (bus order)."""
         self.stats.requests += 1
         # the request occupies the bus even if nobody answers (replies extend it: _schedule)
-        self.wire_busy_s = request_len * 10.0 / self.baud if self.wire_timing else 0.0
+        self.wire_busy_s = request_len * self._byte_s() if self.wire_timing else 0.0
         self.update()
         now = self.now()
         targets = [s for s in self.servos if s.listening(now, self.baud)]
@@ -163,12 +164,16 @@ class BusInstructions(abc.ABC):
         return self._schedule(out, request_len)
 
     def _dispatch(self, pkt: Packet, targets: list[EmulatedServo]) -> list[Outgoing]:
-        inst = pkt.instruction
         if pkt.id == BROADCAST_ID:
             return self._broadcast(pkt, targets)
-        s = next((s for s in targets if s.id == pkt.id), None)
-        if s is None:
-            return []
+        # Every servo with that ID carries the instruction out (two servos left at one ID both
+        # take an ID or baud change); their replies go on the wire together.
+        matches = [s for s in targets if s.id == pkt.id]  # before an ID write changes them
+        out = [o for s in matches for o in self._unicast(pkt, s)]
+        return out if len(out) < 2 else [self._collide(out)]
+
+    def _unicast(self, pkt: Packet, s: EmulatedServo) -> list[Outgoing]:
+        inst = pkt.instruction
         level = s.mem.get("status_return_level")
         if inst == Instruction.PING:
             return [Outgoing(s, self._ping_reply(s))]
@@ -204,7 +209,10 @@ class BusInstructions(abc.ABC):
         inst = pkt.instruction
         by_id = {s.id: s for s in targets}
         if inst == Instruction.PING:
-            return [Outgoing(s, self._ping_reply(s)) for s in sorted(targets, key=lambda s: s.id)]
+            groups: dict[int, list[Outgoing]] = {}
+            for s in sorted(targets, key=lambda s: s.id):
+                groups.setdefault(s.id, []).append(Outgoing(s, self._ping_reply(s)))
+            return [g[0] if len(g) == 1 else self._collide(g) for g in groups.values()]
         if inst in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ):
             address, length, ids = parse_sync_read(pkt.params)
             reqs = [(sid, address, length) for sid in ids]
@@ -248,6 +256,10 @@ class BusInstructions(abc.ABC):
     ) -> list[Outgoing]:
         answers = []
         self._refresh([by_id[sid] for sid, _, _ in reqs if sid in by_id])  # one snapshot
+        if not fast:
+            twins = self._twins(by_id)
+            if twins:  # a servo sharing a requested ID answers in the same slot
+                return self._group_read_twins(reqs, by_id, twins)
         for sid, address, length in reqs:
             s = by_id.get(sid)
             if s is None or s.mem.get("status_return_level") < 1:
@@ -279,6 +291,49 @@ class BusInstructions(abc.ABC):
         latency = max(self.faults.latency_s(s.id) for s, _, _ in answers)
         return [Outgoing(answers[0][0], bytes(frame), latency)]
 
+    def _twins(self, by_id: dict[int, EmulatedServo]) -> dict[int, list[EmulatedServo]]:
+        """Listening servos that share an ID with another, by ID (normally none)."""
+        out: dict[int, list[EmulatedServo]] = {}
+        for s in self.servos:
+            if s.id in by_id and by_id[s.id] is not s and s.listening(self.now(), self.baud):
+                out.setdefault(s.id, [by_id[s.id]]).append(s)
+        return out
+
+    def _group_read_twins(
+        self,
+        reqs: list[tuple[int, int, int]],
+        by_id: dict[int, EmulatedServo],
+        twins: dict[int, list[EmulatedServo]],
+    ) -> list[Outgoing]:
+        """A plain Sync/Bulk Read on a bus where some ID is held by two servos."""
+        out = []
+        for sid, address, length in reqs:
+            group = twins.get(sid) or ([by_id[sid]] if sid in by_id else [])
+            replies = []
+            for s in group:
+                if s.mem.get("status_return_level") >= 1:
+                    self._refresh([s])
+                    code, data = self._read(s, address, length, refresh=False)
+                    replies.append(Outgoing(s, self._status(s, code, data)))
+            if replies:
+                out.append(replies[0] if len(replies) == 1 else self._collide(replies))
+        return out
+
+    def _collide(self, replies: list[Outgoing]) -> Outgoing:
+        """Status packets that servos of one ID send at the same time, as the host receives
+        them: each bit is low if any sender drives it low (an idle TTL line is high), so the
+        bytes are AND-ed. Two UARTs never start within a bit time of each other, so even
+        identical packets arrive damaged: a result that still checks is given a wrong CRC."""
+        self.stats.collisions += 1
+        n = max(len(o.frame) for o in replies)
+        wire = bytearray(b"\xff" * n)
+        for o in replies:
+            for k, byte in enumerate(o.frame):
+                wire[k] &= byte
+        if all(o.frame == replies[0].frame for o in replies):
+            wire[-1] ^= 0xFF
+        return Outgoing(replies[0].servo, bytes(wire))
+
     def _action(self, s: EmulatedServo) -> ErrorCode:
         if s.registered is None:  # e-Manual: "Action has been used without Reg Write"
             return ErrorCode.INSTRUCTION
@@ -308,9 +363,13 @@ class BusInstructions(abc.ABC):
         params = le_bytes(s.mem.get("model_number"), 2) + bytes([s.mem.get("firmware_version")])
         return self._status(s, ErrorCode.OK, params)
 
+    def _byte_s(self) -> float:
+        """Wire time of one byte, s (0 at a line rate no servo can have: nobody answers)."""
+        return 10.0 / self.baud if self.baud > 0 else 0.0
+
     def _schedule(self, replies: list[Outgoing], request_len: int) -> list[Reply]:
         out: list[Reply] = []
-        byte_s = 10.0 / self.baud
+        byte_s = self._byte_s()
         t = request_len * byte_s if self.wire_timing else 0.0
         for s, frame, latency_s in replies:
             sid = s.id if s is not None else BROADCAST_ID

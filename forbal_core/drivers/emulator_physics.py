@@ -193,7 +193,15 @@ class ProcessPhysicsLink:
         return state
 
 
-_FIELDS = ("q_rad", "qd_rad_s", "tau_motor_N_m", "tau_friction_N_m", "duty", "goal_rad")
+_FIELDS = (
+    "q_rad",
+    "qd_rad_s",
+    "tau_motor_N_m",
+    "tau_friction_N_m",
+    "duty",
+    "goal_rad",
+    "qdd_rad_s2",
+)
 
 
 def _layout_size(n: int) -> int:

@@ -66,6 +66,8 @@ class PhysicsState:
         duty: PWM duty of the last step in [-1, 1] ``(n,)`` (885 = 1.0).
         goal_rad: Goal the servo controllers track ``(n,)``.
         torque_enabled: ``(n,)`` bool.
+        qdd_rad_s2: Joint acceleration over the last step ``(n,)`` (the base wrench's inertial
+            part needs it: :meth:`ArmPhysics.base_wrench`).
     """
 
     t_s: float
@@ -76,6 +78,7 @@ class PhysicsState:
     duty: Array
     goal_rad: Array
     torque_enabled: BoolArray
+    qdd_rad_s2: Array
 
 
 class ArmPhysics:
@@ -157,6 +160,7 @@ class ArmPhysics:
             q0 = np.asarray(q0_rad, dtype=float)
         self._q = clamp_goal(robot, q0)
         self._qd = np.zeros(n)
+        self._qdd = np.zeros(n)
         self._goal = self._q.copy()
         self._goal_ticks = self._ticks(self._goal)
         self._tau_ext = np.zeros(n)
@@ -220,6 +224,8 @@ class ArmPhysics:
 
     def _invalidate(self) -> None:
         """Forget the held M and h (after a jump in the state or the model)."""
+        self._wrench: Array | None = None  # base_wrench() of the present state, once computed
+        self._wrench_step = -1
         self._M: Array | None = None
         self._at_q = self._at_v = np.full(self._n, np.nan)
         self._bias = np.zeros(self._n)
@@ -281,6 +287,7 @@ class ArmPhysics:
         """
         self._q = clamp_goal(self.robot, q_rad)
         self._qd = np.zeros(self._n)
+        self._qdd = np.zeros(self._n)
         self._invalidate()
 
     def set_state(self, q_rad: ArrayLike, qd_rad_s: ArrayLike | None = None) -> None:
@@ -303,6 +310,7 @@ class ArmPhysics:
                 where="state",
             )
         self._q, self._qd = q.copy(), qd.copy()
+        self._qdd = np.zeros(self._n)
         self._invalidate()
 
     def set_external_torque(self, tau_N_m: ArrayLike) -> None:
@@ -384,6 +392,7 @@ class ArmPhysics:
         self._tau_fric = f / h - self._viscous * v_new
         duty = np.minimum(np.maximum(pwm0 - self._a_pwm * v_new, -L), L) / units.PWM_FULL
         self._duty = np.where(en, duty, 0.0)
+        self._qdd = (v_new - v) / h
         self._q, self._qd = q_new, v_new
         self._steps += 1
 
@@ -425,7 +434,18 @@ class ArmPhysics:
             duty=self._duty.copy(),
             goal_rad=self._goal.copy(),
             torque_enabled=self._enabled.copy(),
+            qdd_rad_s2=self._qdd.copy(),
         )
+
+    def base_wrench(self) -> Array:
+        """The wrench the arm exerts on its base at frame O now ``(6,)`` N and N*m
+        (``Fx, Fy, Fz, Mx, My, Mz``): the physical arm's own model (its counter masses) at the
+        present state and the last step's acceleration, what a sensor under the base measures."""
+        if self._wrench is None or self._wrench_step != self._steps:
+            res = self.model.inverse_dynamics(self._q, self._qd, self._qdd)
+            self._wrench = np.asarray(res.wrench, dtype=float)
+            self._wrench_step = self._steps
+        return self._wrench.copy()
 
     def energy_J(self) -> tuple[float, float]:
         """(kinetic, potential) energy of the arm, J, body by body from frames.py (potential

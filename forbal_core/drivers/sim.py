@@ -98,6 +98,7 @@ class SimDriver(Driver):
         self._servos = [robot.servo(j) for j in robot.joint_names]
         self._motors = [robot.motors[s.model] for s in self._servos]
         self._hw_error = np.zeros(n, dtype=np.int64)
+        self._last_wrench: tuple[float, Array] | None = None
 
     # ------------------------------------------------------------------------------ lifecycle
     def connect(self) -> None:
@@ -191,6 +192,28 @@ class SimDriver(Driver):
                 torque_enabled=ps.torque_enabled,
                 raw={"position": ticks, "velocity": vel, "load_or_current": trq},
             )
+
+    def base_wrench(self, *, wait: bool = True) -> tuple[float, Array]:
+        """``(t_s, wrench (6,))``: the simulated arm's wrench on its base at frame O (N, N*m),
+        continuous (what a force/torque sensor under the base measures); the time is on the
+        clock of :meth:`read_state`. It does not advance the simulation (the arm as of the
+        last call that did), so a sensor polling it costs at most one model evaluation per
+        physics update; it works while not connected too (the arm is still there).
+
+        Args:
+            wait: False: if another thread holds the simulator (a physics catch-up), return
+                the last value instead of waiting (a sensor's thread must keep its rate).
+        """
+        if not self._lock.acquire(blocking=wait):
+            if self._last_wrench is not None:
+                return self._last_wrench
+            self._lock.acquire()
+        try:
+            t = self._wall0 + self.physics.t_s if self.realtime else self.physics.t_s
+            self._last_wrench = (float(t), self.physics.base_wrench())
+            return self._last_wrench
+        finally:
+            self._lock.release()
 
     def write_goal(self, q_rad: ArrayLike) -> Array:
         """Clamp into the limits, round to whole ticks inside the limits, send; returns the

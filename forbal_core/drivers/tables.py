@@ -506,7 +506,9 @@ def table_for(model: str | int) -> ControlTable:
 
 # Addresses shared by all three models (the driver's fast path).
 ADDR_MODEL_NUMBER = 0
+ADDR_FIRMWARE_VERSION = 6
 ADDR_ID = 7
+ADDR_BAUD_RATE = 8
 ADDR_RETURN_DELAY_TIME = 9
 ADDR_OPERATING_MODE = 11
 ADDR_SHUTDOWN = 63

@@ -1,10 +1,12 @@
 """The Run tab: run parameters, Start / Pause / Resume / Stop, progress, predicted torques.
 
 Parameters map one to one onto ``POST /api/runs`` (``space``, ``accel_time_s``, ``speed_scale``,
-``repetitions``, ``counter_masses``); on the simulated arm the counter-mass choice switches the
-simulated arm and the model before the run, on hardware only the model (the rings are mounted
-by hand). They also re-plan the path drawn in the scene. *Predict torques* asks the backend's
-planner (``POST /api/plan``) for the model joint torques and base moments along the plan.
+``repetitions``, ``counter_masses``; the acceleration time is the program's unless the box is
+unticked, so the authors' programs keep their own t_a and time law); on the simulated arm the
+counter-mass choice switches the simulated arm and the model before the run, on hardware only
+the model (the rings are mounted by hand). They also re-plan the path drawn in the scene.
+*Predict torques* asks the backend's planner (``POST /api/plan``) for the model joint torques
+and base moments along the plan.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ class RunPanel:
         self.space = gui.add_dropdown(
             "Interpolation", ("program's", "task", "joint"), initial_value="program's"
         )
+        self.own_accel = gui.add_checkbox("Program's acceleration time", initial_value=True)
         self.accel = gui.add_number(
             "Acceleration time (s)", initial_value=0.5, min=0.0, max=10.0, step=0.05
         )
@@ -42,7 +45,7 @@ class RunPanel:
         self.cm = gui.add_dropdown(
             "Counter masses (simulation)", CM_CHOICES, initial_value="keep current"
         )
-        for h in (self.space, self.accel, self.speed):
+        for h in (self.space, self.own_accel, self.accel, self.speed):
             h.on_update(lambda _e: self.apply_options())
         self.start = gui.add_button("Start run", color="green")
         self.start.on_click(lambda _e: self.start_run())
@@ -52,6 +55,7 @@ class RunPanel:
         self.resume.on_click(lambda _e: self._command("resume"))
         self.stop = gui.add_button("Stop run", color="orange")
         self.stop.on_click(lambda _e: self._command("stop"))
+        session.command_buttons += [self.start, self.pause, self.resume, self.stop]
         self.progress = gui.add_progress_bar(0.0, animated=False)
         self.state = gui.add_markdown("No run yet.")
         with gui.add_folder("Predicted by the model (plan)", expand_by_default=False):
@@ -85,7 +89,7 @@ class RunPanel:
         space = None if self.space.value == "program's" else self.space.value
         return {
             "space": space,
-            "accel_time_s": float(self.accel.value),
+            "accel_time_s": None if self.own_accel.value else float(self.accel.value),
             "speed_scale": float(self.speed.value),
             "repetitions": int(self.reps.value),
             "counter_masses": self.counter_masses(),
@@ -113,16 +117,40 @@ class RunPanel:
 
     # -------------------------------------------------------------------------- commands
     def start_run(self) -> None:
-        """Save the draft if needed and start a run of it."""
+        """Start a run of the draft; unsaved edits of a stored program are asked about first
+        (save them and run, or run the stored version)."""
         s = self.s
         d = s.draft
         if d is None:
             s.notify("Start run", "Open or create a program first (Program tab).", error=True)
             return
+        if d.id is not None and d.dirty:
+            pid = d.id
+            s.confirm(
+                "Unsaved edits",
+                f"**{d.name}** has edits that are not saved. Run the program with them (they "
+                f"are saved over program #{pid} first) or run the stored version?",
+                "Save and run",
+                self._save_and_run,
+                color="green",
+                other=("Run the stored version", lambda: self._start(pid)),
+            )
+            return
+        self._save_and_run()
+
+    def _save_and_run(self) -> None:
+        s = self.s
+        d = s.draft
+        if d is None:
+            return
         if (d.dirty or d.id is None) and not s.program.save():
             return
         assert s.draft is not None and s.draft.id is not None
-        out = s.call("Start run", s.api.start_run, program_id=s.draft.id, **self.params())
+        self._start(s.draft.id)
+
+    def _start(self, program_id: int) -> None:
+        s = self.s
+        out = s.call("Start run", s.api.start_run, program_id=program_id, **self.params())
         if out is not None:
             s.notify("Run started", f"run #{out['id']} of {out.get('program_name')}")
 

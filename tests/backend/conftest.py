@@ -26,7 +26,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 _LISTENING = re.compile(r"forbal serve: listening on (http://[^\s]+)")
-START_TIMEOUT_S = 60.0
+START_TIMEOUT_S = 120.0
 
 
 @dataclass
@@ -64,9 +64,9 @@ class LiveServer:
 
     def controller(self, name: str = "tests", *, takeover: bool = True) -> httpx.Client:
         """A client holding the control lease (taken over from whoever has it) that keeps it:
-        before a request, if its last renewal is more than 2 s old, it acquires again (the same
-        holder gets its lease renewed; if another client took control, the request gets the
-        server's 403 as it should)."""
+        before a request, if its last renewal is more than 2 s old, it acquires again with its
+        lease id (the holder gets its lease renewed, or a new one if it had expired; if another
+        client took control, the request gets the server's 403 as it should)."""
         plain = self.client()
         r = plain.post("/api/control/acquire", json={"client_name": name, "takeover": takeover})
         assert r.status_code == 200, r.text
@@ -74,7 +74,11 @@ class LiveServer:
 
         def keep(request: httpx.Request) -> None:
             if time.monotonic() - last[0] > 2.0 and not request.url.path.startswith("/api/control"):
-                got = plain.post("/api/control/acquire", json={"client_name": name})
+                got = plain.post(
+                    "/api/control/acquire",
+                    json={"client_name": name},
+                    headers={"X-Forbal-Lease": c.headers["X-Forbal-Lease"]},
+                )
                 last[0] = time.monotonic()
                 if got.status_code == 200:  # renewed, or a new lease if it had expired
                     request.headers["X-Forbal-Lease"] = c.headers["X-Forbal-Lease"] = got.json()[

@@ -116,13 +116,50 @@ def test_lease_expires_without_renewal_and_commands_renew_it(srv: LiveServer) ->
     assert other.post("/api/control/acquire", json={"client_name": "next"}).status_code == 200
 
 
-def test_reacquire_by_the_holder_keeps_its_lease(srv: LiveServer) -> None:
+@pytest.fixture(scope="module")
+def long_lease(server_factory: Callable[..., LiveServer]) -> LiveServer:
+    """A server whose lease outlasts any request latency of a loaded test machine."""
+    return server_factory("--lease-timeout", "120", env={"FORBAL_TOKEN": TOKEN})
+
+
+def test_reacquire_by_the_holder_keeps_its_lease(long_lease: LiveServer) -> None:
+    srv = long_lease
     c = srv.client()
     first = c.post("/api/control/acquire", json={"client_name": "console", "takeover": True})
-    again = c.post("/api/control/acquire", json={"client_name": "console"})
-    assert again.status_code == 200 and again.json()["lease_id"] == first.json()["lease_id"]
+    lease = first.json()["lease_id"]
+    again = c.post(
+        "/api/control/acquire", json={"client_name": "console"}, headers={"X-Forbal-Lease": lease}
+    )
+    assert again.status_code == 200 and again.json()["lease_id"] == lease
     r = c.post("/api/control/acquire", json={"client_name": "\x00\x07 "})
     assert r.status_code == 422 and error_of(r)["where"] == "client_name"
+
+
+def test_the_holders_name_does_not_give_its_lease(long_lease: LiveServer) -> None:
+    srv = long_lease
+    holder = srv.client()
+    r = holder.post("/api/control/acquire", json={"client_name": "console", "takeover": True})
+    lease = r.json()["lease_id"]
+    holder.headers["X-Forbal-Lease"] = lease
+    # Everyone sees the holder's name and address; giving them (same host, same token, even a
+    # stale or forged lease id) is not holding the lease.
+    assert srv.client().get("/api/control").json()["holder"]["client_name"] == "console"
+    for headers in ({}, {"X-Forbal-Lease": "forged"}):
+        copycat = srv.client(**headers)
+        r = copycat.post("/api/control/acquire", json={"client_name": "console"})
+        assert r.status_code == 403, r.text
+        assert lease not in r.text
+        err = error_of(r)
+        assert "console" in err["message"] and "lease id" in err["message"]
+    assert holder.post("/api/control/renew").json()["lease_id"] == lease  # still the holder's
+    # With takeover the copycat is a new client with a new lease; the holder's id is void.
+    copycat = srv.client()
+    r = copycat.post("/api/control/acquire", json={"client_name": "console", "takeover": True})
+    assert r.status_code == 200 and r.json()["lease_id"] != lease
+    r = holder.post("/api/torque", json={"enabled": True})
+    assert r.status_code == 403 and "viewer" in error_of(r)["message"]
+    copycat.headers["X-Forbal-Lease"] = r.request.headers["X-Forbal-Lease"]  # (the old, void id)
+    assert copycat.post("/api/control/renew").status_code == 403
 
 
 def test_token_header_forms(srv: LiveServer) -> None:

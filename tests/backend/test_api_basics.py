@@ -65,6 +65,8 @@ def test_openapi_lists_every_route(live_server: LiveServer) -> None:
     expected = {
         "/api/health",
         "/api/robot",
+        "/api/robot/model",
+        "/api/robot/meshes/{index}",
         "/api/state",
         "/api/control",
         "/api/control/acquire",

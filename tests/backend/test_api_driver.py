@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from forbal_core.drivers.dynamixel_latency import NO_TIMER_MARGIN_MS
+from forbal_core.drivers.dynamixel_timing import carried_rate, cycle_budget
 from forbal_core.drivers.emulator import BusEmulator
 from forbal_core.robot import load_robot
 from tests.backend.conftest import LiveServer
@@ -56,7 +57,8 @@ def test_connect_notes_on_the_first_request(
     body = srv.client().get("/api/driver").json()  # the first request the server sees
     assert body["kind"] == "dynamixel" and body["connected"] is True
     assert (body["port"], body["device"], body["is_pty"]) == (link, os.path.realpath(link), True)
-    assert (body["baud"], body["watchdog_ms"]) == (1_000_000, 1000)
+    # no --baud: the robot file's [bus] baud, as the emulated servos are set
+    assert (body["baud"], body["watchdog_ms"]) == (load_robot("forbal2").bus.baud, 1000)
     # A pty has no USB latency timer; the SDK margin is then the emulator-safe default.
     assert (body["latency_timer_ms"], body["latency_timer_found_ms"]) == (None, None)
     assert body["sdk_latency_ms"] == NO_TIMER_MARGIN_MS
@@ -100,5 +102,34 @@ def test_reset_reconnect_brings_the_notes(
         assert any(
             n.startswith("Fast Sync Read off: a servo has firmware 44") for n in body["notes"]
         )
+    finally:
+        emu.stop()
+
+
+def test_a_slow_bus_gets_a_loop_rate_it_carries(
+    server_factory: Callable[..., LiveServer], tmp_path: Path
+) -> None:
+    # Forbal-5 at the authors' 115200 baud: 100 Hz would overrun every cycle
+    link = tmp_path / "slow-bus"
+    emu = BusEmulator(
+        load_robot("forbal5"),
+        link_path=link,
+        baud=115_200,
+        follow_host_baud=True,
+        clock="manual",
+        reboot_s=0.0,
+    ).start_process()
+    try:
+        srv = server_factory(
+            "--driver", "dynamixel", "--serial-port", str(link), "--robot", "forbal5",
+            "--baud", "115200", "--rate", "100", "--bus-watchdog-ms", "1000",
+        )  # fmt: skip
+        health = srv.client().get("/api/health").json()
+        # the budget of 5 servos at 115200 on a pty (no USB latency): ~62 Hz at most, so 55 Hz
+        expected, _ = carried_rate(100.0, cycle_budget(5, 115_200, latency_ms=0.0))
+        assert expected == 55.0
+        assert health["loop"]["rate_target_hz"] == expected, health
+        body = srv.client().get("/api/driver").json()
+        assert body["connected"] is True and body["baud"] == 115_200
     finally:
         emu.stop()

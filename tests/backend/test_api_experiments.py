@@ -155,7 +155,8 @@ def test_experiment_end_to_end(live_server: LiveServer, ctl: httpx.Client, short
     assert [r["params"]["counter_masses"] for r in stored] == ["none"] * 2 + ["theoretical"] * 2
     assert {r["params"]["experiment"]["id"] for r in stored} == {exp_id}
     assert {r["program_id"] for r in stored} == {short_id}
-    assert all(r["n_samples"] >= 140 for r in stored)  # 1.5 s at 100 Hz
+    # 1.5 s at 100 Hz: slots recorded, or skipped by a loaded machine (never stretched).
+    assert all(r["n_samples"] + r["summary"]["timing"]["missed_cycles"] >= 140 for r in stored)
 
     # Balancing lowers the base moment and the joint torques (model wrench of the measured
     # motion, measured torques of the simulated servos).

@@ -64,7 +64,8 @@ def test_servo_silent_mid_run_ends_in_fault_with_data_kept(
         run = srv.wait_run(run_id, {"failed"})
         assert fault["message"] in run["error"]
         # The samples up to the fault are kept (recording began with the trajectory).
-        assert run["n_samples"] > 50 and run["summary"]["n_samples"] == run["n_samples"]
+        assert run["summary"]["n_samples"] == run["n_samples"]
+        assert run["n_samples"] + run["summary"]["timing"]["missed_cycles"] > 50  # slots
         rows = list(csv.reader(io.StringIO(ctl.get(f"/api/runs/{run_id}/samples").text)))
         assert len(rows) - 1 == run["n_samples"]
         t = [float(r[1]) for r in rows[1:]]

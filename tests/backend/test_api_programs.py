@@ -14,7 +14,9 @@ import httpx
 import numpy as np
 import pytest
 
+from forbal_core.programs import check_program, problem_location
 from forbal_core.programs_io import load_program
+from forbal_core.robot import load_robot
 from tests.backend.conftest import REPO, LiveServer, error_of, snapshot_of_store
 
 pytestmark = pytest.mark.timeout(300)
@@ -58,6 +60,17 @@ def test_upload_each_paper_trajectory(servers: dict[str, LiveServer], path: Path
     expected = load_program(path)
     srv = servers[expected.robot]
     r = _upload(srv, path.name, path.read_bytes())
+    # Some of the paper text's readings leave the authors' joint limits (docs/paper-readings.md):
+    # the upload refuses exactly those, naming the library's first problem, and stores nothing.
+    offline = check_program(expected, load_robot(expected.robot))
+    if offline.problems:
+        assert path.stem.endswith("_text"), offline.problems[0].message
+        assert r.status_code == 422, r.text
+        _, message = problem_location(expected, offline, 0)
+        assert error_of(r)["message"].startswith(message)
+        names = [q["name"] for q in srv.client().get("/api/programs").json()]
+        assert path.stem not in names
+        return
     assert r.status_code == 201, r.text
     p = r.json()
     assert p["name"] == path.stem and p["robot"] == expected.robot
@@ -67,7 +80,12 @@ def test_upload_each_paper_trajectory(servers: dict[str, LiveServer], path: Path
     # The stored program plans feasibly with the paper's settings.
     plan = srv.client().post("/api/plan", json={"program_id": p["id"]}).json()
     assert plan["feasible"], plan["problems"]
-    assert plan["params"]["accel_time_s"] == 0.5 and plan["params"]["dt_s"] == 0.01
+    assert (
+        plan["params"]["accel_time_s"] == expected.accel_time_s and plan["params"]["dt_s"] == 0.01
+    )
+    assert (
+        plan["params"]["time_law"] == "keep-duration" and plan["duration_s"] == expected.duration_s
+    )
 
 
 @pytest.mark.parametrize("case", MANIFEST["good"], ids=lambda c: c["file"])
@@ -302,3 +320,53 @@ def test_teach_builds_a_program(live_server: LiveServer) -> None:
     plan = c.post("/api/plan", json={"program_id": pid}).json()
     assert plan["feasible"], plan["problems"]
     ctl.post("/api/control/release")
+
+
+def test_time_law_and_end_tangents_are_stored_planned_and_refused_when_bad(
+    live_server: LiveServer,
+) -> None:
+    c = live_server.client()
+    diamond = [[0.22, 0.22], [0.32, 0.32], [0.42, 0.22], [0.32, 0.12], [0.22, 0.22]]
+    body: dict[str, Any] = {
+        "name": "authors diamond",
+        "space": "task",
+        "accel_time_s": 0.5,
+        "time_law": "keep-duration",
+        "end_tangents": "zero",
+        "waypoints": [{"t_s": float(i), "values": v} for i, v in enumerate(diamond)],
+    }
+    r = c.post("/api/programs", json=body)
+    assert r.status_code == 201, r.text
+    p = r.json()
+    assert (p["time_law"], p["end_tangents"]) == ("keep-duration", "zero")
+    assert c.get(f"/api/programs/{p['id']}").json() == p
+    plan = c.post("/api/plan", json={"program_id": p["id"]}).json()
+    assert plan["feasible"] and plan["duration_s"] == 4.0 and plan["n_samples"] == 402
+    assert plan["params"]["time_law"] == "keep-duration"
+    assert plan["params"]["end_tangents"] == "zero"
+    over = c.post("/api/plan", json={"program_id": p["id"], "time_law": "extend"}).json()
+    assert over["duration_s"] == 4.5 and over["n_samples"] == 451
+    # Without the fields: extend / estimated, as programs stored before them.
+    old = {k: v for k, v in body.items() if k not in ("time_law", "end_tangents")}
+    q = c.post("/api/programs", json=old | {"name": "old diamond"}).json()
+    assert (q["time_law"], q["end_tangents"]) == ("extend", "estimated")
+    assert c.post("/api/plan", json={"program_id": q["id"]}).json()["duration_s"] == 4.5
+    # The CSV download carries the settings; uploading it gives the same program back.
+    csv = c.get(f"/api/programs/{p['id']}/download", params={"format": "csv"})
+    assert csv.status_code == 200 and "# time_law: keep-duration" in csv.text
+    again = _upload(live_server, "again.csv", csv.content).json()
+    assert (again["time_law"], again["end_tangents"], again["accel_time_s"]) == (
+        "keep-duration",
+        "zero",
+        0.5,
+    )
+    before = snapshot_of_store(c)
+    for bad, where in (
+        (body | {"time_law": "stretch"}, "time_law"),
+        (body | {"accel_time_s": 2.0}, "accel_time_s"),
+    ):
+        r = c.post("/api/programs", json=bad)
+        assert r.status_code == 422 and where in json.dumps(error_of(r)), r.text
+    r = _upload(live_server, "x.csv", b"# time_law: nope\nt,x,z\n0,0.3,0.2\n1,0.3,0.25\n")
+    assert r.status_code == 422 and error_of(r)["where"] == "row 1, time_law", r.text
+    assert snapshot_of_store(c) == before

@@ -15,6 +15,7 @@ import httpx
 import numpy as np
 import pytest
 
+from forbal_core.balance import center_of_mass
 from forbal_core.robot import load_robot
 from tests.backend.conftest import LiveServer, error_of, snapshot_of_store
 
@@ -86,8 +87,20 @@ def test_plan_predicts_without_moving(live_server: LiveServer, swing_id: int) ->
         assert set(s["tau_model_mean_abs_N_m"]) == {"q11", "q21"}
         assert not any(k.startswith(("tau_meas", "tracking", "task_error")) for k in s)
     none, bal = plans["none"]["summary"], plans["theoretical"]["summary"]
-    # Counter masses make the gravity moment about y vanish and the joint torques shrink.
-    assert bal["moment_mean_abs_N_m"]["My"] < 0.2 * none["moment_mean_abs_N_m"]["My"]
+    # A rest-to-rest motion's momentum changes average to zero, so the mean base moment about y
+    # is the weight's: Fz times the CoM's x (the library's CoM of everything on the sensor, at
+    # the plan's poses). Counter masses move the arm's CoM onto the joint axis, 16.16 mm from the
+    # sensor on the authors' arm: a constant that the paper's calibration zeroes.
+    for config, plan in plans.items():
+        w = plan["arrays"]["wrench"]
+        x_com = center_of_mass(
+            ROBOT, np.array(plan["arrays"]["q"]), counter_masses=config, include_static=True
+        )[:, 0]
+        weight_moment = np.mean(w["Fz"]) * np.mean(x_com)
+        assert abs(np.mean(w["My"])) == pytest.approx(abs(weight_moment), rel=0.05), config
+    assert abs(np.mean(plans["theoretical"]["arrays"]["wrench"]["My"])) < 0.4 * abs(
+        np.mean(plans["none"]["arrays"]["wrench"]["My"])
+    )
     for j in ("q11", "q21"):
         assert bal["tau_model_mean_abs_N_m"][j] < none["tau_model_mean_abs_N_m"][j]
     # Fz carries the weight: more with counter masses than without (their mass is added).
@@ -172,10 +185,11 @@ def test_full_run_to_completion(live_server: LiveServer, ctl: httpx.Client, swin
     done = live_server.wait_run(run["id"], {"completed"})
     assert done["live"]["status"] == "completed"
     s = done["summary"]
-    # One sample per control cycle over the 1.7 s trajectory (171 samples at 100 Hz).
-    assert done["n_samples"] == s["n_samples"] == SWING_SAMPLES
-    # Sample times are the loop's clock: 1.7 s, longer only if a loaded machine made it skip.
-    assert s["duration_s"] >= SWING_S - 0.011
+    # One sample per loop slot over the 1.7 s trajectory (171 slots at 100 Hz); slots a loaded
+    # machine skipped are counted, never stretch the run: it lasts its plan.
+    assert done["n_samples"] == s["n_samples"]
+    assert s["n_samples"] + s["timing"]["missed_cycles"] == SWING_SAMPLES
+    assert s["timing"]["lateness_max_s"] is not None
     for key in ("tau_meas_mean_abs_N_m", "tau_model_max_abs_N_m", "tracking_rms_rad"):
         assert set(s[key]) == {"q11", "q21"}
     assert set(s["moment_mean_abs_N_m"]) == {"Mx", "My", "Mz"}
@@ -184,6 +198,7 @@ def test_full_run_to_completion(live_server: LiveServer, ctl: httpx.Client, swin
     rows = _csv_rows(live_server.client(), run["id"])
     assert rows[0][:4] == ["seq", "t_s", "q_q11_rad", "q_q21_rad"] and "My_N_m" in rows[0]
     assert len(rows) - 1 == done["n_samples"]
+    assert float(rows[-1][1]) == pytest.approx(SWING_S, abs=1e-6)  # the last slot: 1.7 s
     qg = np.array([[float(v) for v in r[4:6]] for r in rows[1:]])  # q_goal columns
     assert qg[0] == pytest.approx([0.80, 0.70], abs=1e-9) and qg[-1] == pytest.approx(
         [0.80, 0.70], abs=1e-9
@@ -219,7 +234,8 @@ def test_pause_resume_and_stop(live_server: LiveServer, ctl: httpx.Client, swing
     assert ctl.post(f"/api/runs/{rid}/resume").status_code == 200
     live_server.wait_run(rid, {"running"})
     done = live_server.wait_run(rid, {"completed"})
-    assert done["n_samples"] > SWING_SAMPLES  # the paused time was recorded too
+    slots = done["n_samples"] + done["summary"]["timing"]["missed_cycles"]
+    assert slots > SWING_SAMPLES  # the paused time was recorded too
     # Stop mid-run: decelerates and ends "stopped", samples kept.
     run = _start(ctl, swing_id)
     live_server.wait_state(
@@ -249,7 +265,8 @@ def test_estop_mid_run_keeps_the_data(
     aborted = live_server.wait_run(run["id"], {"aborted"})
     assert aborted["error"] == "e-stop" and aborted["ended_at"] is not None
     n = aborted["n_samples"]
-    assert 60 < n < SWING_SAMPLES  # the samples up to the stop are kept
+    slots = n + aborted["summary"]["timing"]["missed_cycles"]
+    assert 60 < slots < SWING_SAMPLES  # the samples up to the stop are kept
     assert len(_csv_rows(anyone, run["id"])) - 1 == n
     assert aborted["summary"]["n_samples"] == n
     time.sleep(0.3)

@@ -90,18 +90,65 @@ def test_client_chosen_rate_and_messages(live_server: LiveServer) -> None:
         errors = [m["error"] for m in replies[1:]]
         assert "not JSON" in errors[0]["message"]
         assert errors[1]["where"] == "type" and errors[1]["allowed"] == ["set_rate", "ping"]
-        assert errors[2]["where"] == "rate_hz" and errors[2]["allowed"] == [0.0, 100.0]
+        assert errors[2]["where"] == "rate_hz" and errors[2]["allowed"] == [1.0, 100.0]
         assert errors[3]["where"] == "message"
         # The stream goes on after bad messages, at the rate last set.
         assert _states(_collect(ws, 0.5))
 
 
-@pytest.mark.parametrize("rate", ["0", "-5", "101", "abc", "nan"])
+def test_bad_messages_are_answered_and_the_stream_goes_on(live_server: LiveServer) -> None:
+    """Binary frames, deep nesting, non-objects, unknown types and rates out of [1, 100] Hz
+    (1e-300 used to be taken, and the stream went silent) each get an error message; the
+    stream keeps its rate and a later good message still works."""
+    nested = "[" * 2000 + "]" * 2000  # 4000 characters: deeper than the JSON reader's limit
+    bad: list[tuple[str | bytes, str, str]] = [
+        (b"\x00\x01binary", "message", "binary frame"),
+        (bytes(1000), "message", "binary frame"),
+        (nested, "message", "nested too deeply"),
+        ("[" * 4000, "message", "nested too deeply"),
+        ("[1, 2]", "type", "unknown message type"),
+        ('"ping"', "type", "unknown message type"),
+        ("null", "type", "unknown message type"),
+        (json.dumps({"type": ["set_rate"]}), "type", "unknown message type"),
+        (json.dumps({"type": "bogus"}), "type", "unknown message type"),
+        (json.dumps({"type": "set_rate", "rate_hz": 1e-300}), "rate_hz", "[1, 100] Hz"),
+        (json.dumps({"type": "set_rate", "rate_hz": 0.5}), "rate_hz", "[1, 100] Hz"),
+        (json.dumps({"type": "set_rate", "rate_hz": 250}), "rate_hz", "[1, 100] Hz"),
+        (json.dumps({"type": "set_rate", "rate_hz": True}), "rate_hz", "[1, 100] Hz"),
+        (json.dumps({"type": "set_rate", "rate_hz": [5]}), "rate_hz", "[1, 100] Hz"),
+        (json.dumps({"type": "set_rate", "rate_hz": {"a": {"b": 1}}}), "rate_hz", "[1, 100]"),
+        ('{"type": "set_rate", "rate_hz": 1' + "0" * 400 + "}", "rate_hz", "[1, 100] Hz"),
+        (json.dumps({"type": "set_rate"}), "rate_hz", "[1, 100] Hz"),
+    ]
+    with connect(live_server.ws_url + "/ws/state?rate_hz=20") as ws:
+        assert json.loads(ws.recv(timeout=10))["type"] == "hello"
+        for frame, where, words in bad:
+            ws.send(frame)
+            while True:  # the states in between keep coming
+                msg = json.loads(ws.recv(timeout=10))
+                if msg["type"] != "state":
+                    break
+            assert msg["type"] == "error", (frame[:60], msg)
+            assert msg["error"]["where"] == where and words in msg["error"]["message"], (
+                frame[:60],
+                msg,
+            )
+        # Still streaming at the rate set before (20 Hz), and a good message still works.
+        # (loosely: a loaded machine runs the loop late)
+        states = _states(_collect(ws, 3.0))
+        assert 2 <= len(states) <= 20 * 3.0 + 3
+        ws.send(json.dumps({"type": "set_rate", "rate_hz": 1}))
+        assert {"type": "rate", "rate_hz": 1.0} in _collect(ws, 1.0)
+        ws.send(json.dumps({"type": "ping"}))
+        assert any(m["type"] == "pong" for m in _collect(ws, 2.0))
+
+
+@pytest.mark.parametrize("rate", ["0", "-5", "101", "abc", "nan", "1e-300", "0.5", "inf"])
 def test_bad_rate_is_refused_with_a_reason(live_server: LiveServer, rate: str) -> None:
     with connect(live_server.ws_url + f"/ws/state?rate_hz={rate}") as ws:
         msg = json.loads(ws.recv(timeout=10))
         assert msg["type"] == "error" and msg["error"]["where"] == "rate_hz"
-        assert "(0, 100] Hz" in msg["error"]["message"]
+        assert "[1, 100] Hz" in msg["error"]["message"]
         with pytest.raises(ConnectionClosed) as closed:
             ws.recv(timeout=10)
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008

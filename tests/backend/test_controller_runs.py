@@ -50,7 +50,9 @@ def _trajectory(ctrl: Controller, *, dt_s: float = 0.01, back: bool = True) -> t
 
 
 def _new_run(store: Store) -> int:
-    return store.create_run(program_id=None, robot="forbal2", params={"repetitions": 2})
+    return store.create_run(
+        program_id=None, robot="forbal2", params={"repetitions": 2, "rate_hz": 100.0}
+    )
 
 
 def test_run_with_repetitions_completes_and_records_at_the_loop_rate(setup: Setup) -> None:
@@ -74,15 +76,20 @@ def test_run_with_repetitions_completes_and_records_at_the_loop_rate(setup: Setu
     assert run.status == "completed" and run.summary is not None
     data = store.samples(run_id)
     q_ref, _, _ = resample(traj, ctrl.period_s)
-    # One sample per cycle over both repetitions (the closed loop repeats without a return move).
-    assert len(data) == 2 * (q_ref.shape[0] - 1) + 1
-    dt = np.diff(data.t_s)
-    # At the loop rate (a loaded machine makes some cycles late, never early).
-    assert np.all(dt > 0) and 0.9 * ctrl.period_s < np.median(dt) < 1.5 * ctrl.period_s
+    # One sample per loop slot over both repetitions (the closed loop repeats without a return
+    # move); sample times sit on the slot grid: a late cycle skips slots, never stretches time.
+    m = q_ref.shape[0]
+    slots = np.rint(data.t_s / ctrl.period_s).astype(np.int64)
+    np.testing.assert_allclose(data.t_s, slots * ctrl.period_s, atol=1e-9)
+    assert slots[0] >= 0 and np.all(np.diff(slots) >= 1) and slots[-1] == 2 * (m - 1)
+    timing = run.summary["timing"]
+    assert timing["missed_cycles"] == slots[-1] + 1 - len(data)
+    assert np.all(data["lateness"] >= 0.0)
+    assert timing["lateness_max_s"] == pytest.approx(float(np.max(data["lateness"])))
     goals = data.joints("q_goal")
     assert goals is not None
-    np.testing.assert_allclose(goals[: q_ref.shape[0]], q_ref, atol=1e-12)  # sample by sample
-    np.testing.assert_allclose(goals[q_ref.shape[0] - 1 :], q_ref, atol=1e-12)
+    q_plan = np.concatenate([q_ref, q_ref[1:]])  # the goal of every slot, sample by sample
+    np.testing.assert_allclose(goals, q_plan[slots], atol=1e-12)
     q = data.joints("q")
     assert q is not None and np.max(np.abs(q - goals)) < 0.05  # the sim arm tracked it
     tau_model = data.joints("tau_model")
@@ -176,7 +183,10 @@ def test_estop_mid_run_aborts_it_and_holds(setup: Setup) -> None:
         ctrl.start_run(_new_run(store), _trajectory(ctrl))
     recorder.flush()
     stored = store.get_run(run_id)
-    assert stored.status == "aborted" and stored.error == "e-stop" and stored.n_samples > 10
+    assert stored.status == "aborted" and stored.error == "e-stop" and stored.n_samples > 0
+    store.summarize_run(run_id)
+    timing = store.get_run(run_id).summary["timing"]  # type: ignore[index]
+    assert stored.n_samples + timing["missed_cycles"] > 10  # slots recorded or skipped
     ctrl.reset()
     assert settle(ctrl, 2).mode is Mode.IDLE
 
@@ -194,7 +204,10 @@ def test_driver_fault_mid_run_fails_the_run_and_keeps_its_samples(setup: Setup) 
     )
     recorder.flush()
     stored = store.get_run(run_id)
-    assert stored.status == "failed" and stored.n_samples > 10
+    assert stored.status == "failed" and stored.n_samples > 0
+    store.summarize_run(run_id)
+    timing = store.get_run(run_id).summary["timing"]  # type: ignore[index]
+    assert stored.n_samples + timing["missed_cycles"] > 10  # slots recorded or skipped
     driver.heal()
     ctrl.reset()
 

@@ -47,7 +47,7 @@ def test_unchanged_payload_gives_the_papers_masses(forbal2: Robot) -> None:
 def test_new_payload_solution_keeps_the_com_fixed(forbal2: Robot) -> None:
     adv = advise(forbal2, Payload(0.150, (0.02, 0.0, 0.005)))
     new = adv.robot
-    assert new.bodies["ee"].mass_kg == 0.150 and forbal2.bodies["ee"].mass_kg == 0.0437
+    assert new.bodies["ee"].mass_kg == 0.150 and forbal2.bodies["ee"].mass_kg == 0.04366081
     q = _random_q(new, 400)
     # The exact option (counter masses offset in the plane) fixes the CoM completely.
     exact = new.counter_masses.model_copy(update={"position_m": adv.exact_positions_m})

@@ -56,8 +56,9 @@ def test_center_of_mass_include_static() -> None:
     moving = bal.center_of_mass(robot, q, counter_masses="none")
     every = bal.center_of_mass(robot, q, counter_masses="none", include_static=True)
     base = robot.bodies["base"]
-    m_moving = 1.4051 - base.mass_kg
-    expected = (m_moving * moving + base.mass_kg * np.array(base.com_m)) / 1.4051
+    total = sum(b.mass_kg for b in robot.bodies.values())  # Table I: 1405.1 g
+    m_moving = total - base.mass_kg
+    expected = (m_moving * moving + base.mass_kg * np.array(base.com_m)) / total
     np.testing.assert_allclose(every, expected, atol=1e-14)
 
 
@@ -78,20 +79,26 @@ def test_paper_method_reproduces_table_ii() -> None:
     table = {"link11": 29.8, "link21": 325.6, "link22": 87.1}
     for k, v in table.items():
         assert abs(grams[k] - v) < 0.1, k
-    assert 1000 * p.total_without_kg == pytest.approx(1405.1)
-    # Table II adds its rounded masses (1405.1 + 442.5); unrounded the total is 1847.71 g.
+    # The authors' CAD masses sum to 1405.01 g; Table I rounds each body to 0.1 g (1405.1 g).
+    assert 1000 * p.total_without_kg == pytest.approx(1405.1, abs=0.3)
+    # Table II adds its rounded masses (1405.1 + 442.5); unrounded the total is 1847.57 g.
     assert abs(1000 * p.total_with_kg - 1847.6) < 0.15
+    # The authors' forbal2.urdf.xacro carries the same set to 0.01 g.
+    for k, v in {"link11": 29.82881, "link21": 325.6004, "link22": 87.13178}.items():
+        assert grams[k] == pytest.approx(v, abs=0.01), k
     r = bal.balance_residuals(robot, counter_masses=p.masses_kg)
     assert max(abs(x) for x in (r.A, r.B, *r.paper_eq)) < 1e-14
 
 
 def test_paper_method_reproduces_table_iii_forbal5() -> None:
-    """Forbal-5: m11,c and m22,c to 0.1 g; m21,c is 1.5 g above Table III (see docs/balance.md)."""
+    """Forbal-5: m11,c to 0.1 g; m22,c and m21,c 1.5 g above Table III (see docs/balance.md)."""
     robot = load_robot("forbal5")
     p = bal.paper_counter_masses(robot)
     grams = {k: 1000 * v for k, v in p.masses_kg.items()}
     assert abs(grams["link11"] - 29.8) < 0.1
-    assert abs(grams["link22"] - 190.1) < 0.1
+    # With the authors' CAD bodies (EE motor and implement at q3 = 0), eq. 12 gives 191.57 g;
+    # Table III and their forbal5.urdf.xacro carry 190.09 g.
+    assert 1.4 < grams["link22"] - 190.09 < 1.6
     assert 0.0 < grams["link21"] - 515.5 < 2.0
     assert p.groups["link22"].bodies == ("link22", "ee", "ee_motor", "implement")
     # eq. 9 turns each extra gram on link 22 into one gram on link 21 (|e_21,c| = l): Table III's
@@ -103,8 +110,10 @@ def test_paper_method_reproduces_table_iii_forbal5() -> None:
     assert 1000 * (actual - implied) == pytest.approx(grams["link21"] - 515.5, abs=1e-9)
 
 
-def test_counter_mass_y_offset_matches_paper() -> None:
-    """43 mm out of plane: balanced CoM y = 9.89 mm and a counter-mass x-moment of -0.19 N*m."""
+def test_link_planes_reproduce_the_papers_com_y() -> None:
+    """The authors' planes (links at y = -/+43.1 mm, counter masses in their links' planes) give
+    the balanced CoM y = 9.89 mm the paper states, and a counter-mass x-moment of -0.16 N*m
+    (the paper measured "about -0.2 N*m")."""
     robot = load_robot("forbal2")
     q = np.deg2rad([45.0, 45.0])
     c = bal.center_of_mass(robot, q, counter_masses="theoretical", include_static=True)
@@ -114,8 +123,8 @@ def test_counter_mass_y_offset_matches_paper() -> None:
         inverse_dynamics(robot, q, zero, zero, counter_masses=k).moment[0]
         for k in ("none", "theoretical")
     ]
-    assert mx[1] - mx[0] == pytest.approx(-0.187, abs=0.002)
-    assert abs(mx[1] - mx[0] + 0.2) < 0.02
+    assert mx[1] - mx[0] == pytest.approx(-0.162, abs=0.002)
+    assert abs(mx[1] - mx[0] + 0.2) < 0.05
 
 
 # ------------------------------------------------------------------------------- the family

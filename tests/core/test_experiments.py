@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from forbal_core.balance import center_of_mass
 from forbal_core.calibration import (
     BAM_M1_REFERENCE,
     PROTOTYPE,
@@ -303,11 +304,15 @@ def test_sensor_offset_keeps_the_weight_and_zeroes_the_rest() -> None:
     off = sensor_offset(robot, "theoretical", q)
     static = inverse_dynamics(robot, q, 0 * q, 0 * q, counter_masses="theoretical").wrench
     assert off[2] == 0.0 and np.allclose(np.delete(off, 2), np.delete(static, 2))
-    assert off[3] == pytest.approx(-0.18, abs=0.01)  # mostly the counter masses at y = 43 mm
+    # Mostly the counter masses, in the planes of links 11 (y = -43.1 mm), 21 and 22 (+43.1 mm).
+    assert off[3] == pytest.approx(-0.18, abs=0.01)
 
 
-def test_rigid_model_of_trajectory_4_matches_the_brief() -> None:
-    # Issue 6: "rigid inverse dynamics of trajectory 4: mean |My| 0.41 -> 0.007 N*m".
+def test_rigid_model_of_trajectory_4_on_the_authors_arm() -> None:
+    # Issue 6 had "mean |My| 0.41 -> 0.007 N*m" on the guessed geometry (circle at x = 0.25 m,
+    # p_b on the sensor axis). The authors' circle is centred at x = 0.30 m and their p_b sits
+    # 16.16 mm in front of the sensor axis, so the balanced CoM does too: its static moment
+    # m g x_c stays in My when the sensor is not zeroed.
     plan = plan_experiment(
         parse_experiment(
             {
@@ -322,8 +327,29 @@ def test_rigid_model_of_trajectory_4_matches_the_brief() -> None:
     p = plan.programs[0]
     mu = run_metrics(rigid_record(p, p.counter_masses_kg["unbalanced"]))
     mb = run_metrics(rigid_record(p, p.counter_masses_kg["theoretical"]))
-    assert mu["wrench"]["My"]["mean_abs"] == pytest.approx(0.41, abs=0.01)
-    assert mb["wrench"]["My"]["mean_abs"] == pytest.approx(0.007, abs=0.001)
+    assert mu["wrench"]["My"]["mean_abs"] == pytest.approx(0.593, abs=0.01)
+    robot = load_robot("forbal2")
+    c = center_of_mass(
+        robot, nominal_pose(robot), counter_masses="theoretical", include_static=True
+    )
+    total = sum(b.mass_kg for b in robot.bodies.values()) + sum(
+        p.counter_masses_kg["theoretical"].values()
+    )
+    static = total * robot.gravity_m_s2 * c[0]  # 0.209 N*m at x_c = 11.5 mm
+    assert mb["wrench"]["My"]["mean_abs"] == pytest.approx(static, abs=0.005)
+    # Balanced, gravity's moment stays put along the circle (the CoM does not move); unbalanced
+    # it swings with the arm. What moves the balanced My is only the links' angular momentum.
+    traj = p.trajectory
+    g_my = {
+        k: inverse_dynamics(
+            robot, traj.q, 0 * traj.q, 0 * traj.q, counter_masses=p.counter_masses_kg[k]
+        ).wrench_gravity[:, 4]
+        for k in ("theoretical", "unbalanced")
+    }
+    # The inline design leaves the CoM moving up to 1.282 mm (docs/balance.md): 3.9 mN*m here,
+    # against 0.19 N*m unbalanced.
+    assert np.ptp(g_my["theoretical"]) < 2 * total * robot.gravity_m_s2 * 1.282e-3
+    assert np.ptp(g_my["unbalanced"]) > 0.15
 
 
 def test_paper_claims_and_distances() -> None:

@@ -40,9 +40,11 @@ def test_parallelogram_closes() -> None:
     q = rng.uniform(-1.0, 1.0, (200, 2))
     f = frame_motion(robot, q)
     l = robot.geometry.link_length_m
-    # Chain 1 (link 11 then link 12) and chain 2 (link 21 then link 22) meet at p_c.
-    p_c_chain1 = f["link12"].p + l * f["link12"].R[..., :, 0]
-    p_c_chain2 = f["link22"].p + l * f["link22"].R[..., :, 0]
+    # Chain 1 (link 11 then link 12) and chain 2 (link 21 then link 22) meet at p_c, on the
+    # closing shaft: the authors' lc1 is (0.2, +0.0452, 0) in link12 and joint_ee (0.2, -0.041,
+    # 0) in link22 (forbal2.xacro / forbal5.xacro).
+    p_c_chain1 = f["link12"].p + f["link12"].R @ np.array([l, 0.0452, 0.0])
+    p_c_chain2 = f["link22"].p + f["link22"].R @ np.array([l, -0.041, 0.0])
     np.testing.assert_allclose(p_c_chain1, f["ee"].p, atol=1e-15)
     np.testing.assert_allclose(p_c_chain2, f["ee"].p, atol=1e-15)
     # Link 12 parallel to link 21, link 22 parallel to link 11.

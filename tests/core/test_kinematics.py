@@ -66,13 +66,14 @@ def test_fk_agrees_with_frames(name: str) -> None:
     if not robot.is_spatial:
         p_e = f["ee"].p + robot.geometry.tool_extension_m * f["ee"].R[..., :, 0]
         np.testing.assert_allclose(pose, p_e[:, [0, 2]], atol=1e-14)
-        np.testing.assert_allclose(p_e[:, 1], 0.0, atol=1e-15)
+        # The tool sits in the plane of p_c: y = +2.1 mm on the authors' arm (forbal2.xacro).
+        np.testing.assert_allclose(p_e[:, 1], 0.0021, atol=1e-15)
         return
     np.testing.assert_allclose(pose[:, :3], f["implement"].p, atol=1e-14)
     # Motor frame: x axis pitched by `pitch` in the mount-frame x-z plane.
     R_B = rot_z(-q[:, 0]) @ f["motor"].R
     np.testing.assert_allclose(np.arctan2(R_B[:, 2, 0], R_B[:, 0, 0]), pose[:, 3], atol=1e-12)
-    # Implement orientation is Rz(q0) P(pitch) Rz(yaw - q0): yaw = q0 - q4.
+    # Implement orientation is Rz(q0) P(pitch) Rz(yaw - q0): yaw = q0 + q4 (authors' arm).
     R = rot_z(q[:, 0]) @ plane_rotation(pose[:, 3]) @ rot_z(pose[:, 4] - q[:, 0])
     np.testing.assert_allclose(R, f["implement"].R, atol=1e-12)
     assert np.all(np.abs(pose[:, 3:]) <= np.pi)
@@ -83,15 +84,24 @@ def test_joint_positions_draw_the_linkage(name: str) -> None:
     robot = load_robot(name)
     q = random_q_in_limits(robot, 100, 2)
     jp = joint_positions(robot, q)
-    l = robot.geometry.link_length_m
-    for a, b in (("p_b", "j12"), ("p_b", "j22"), ("j12", "p_c"), ("j22", "p_c")):
-        np.testing.assert_allclose(np.linalg.norm(jp[b] - jp[a], axis=-1), l, atol=1e-14)
-    le = robot.geometry.tool_extension_m
-    np.testing.assert_allclose(np.linalg.norm(jp["p_e"] - jp["p_c"], axis=-1), le, atol=1e-14)
     tool = jp["joint4"] if robot.is_spatial else jp["p_e"][:, [0, 2]]
     np.testing.assert_allclose(tool, fk(robot, q)[:, : tool.shape[1]], atol=1e-14)
+    if robot.is_spatial:  # the rest in the mount frame
+        jp = {k: np.einsum("nji,nj->ni", rot_z(q[:, 0]), v) for k, v in jp.items()}
+    g = robot.geometry
+    l = g.link_length_m
+    for a, b in (("p_b", "j12"), ("p_b21", "j22"), ("j12", "p_c12"), ("j22", "p_c22")):
+        np.testing.assert_allclose(np.linalg.norm(jp[b] - jp[a], axis=-1), l, atol=1e-14)
+        np.testing.assert_allclose(jp[b][:, 1], jp[a][:, 1], atol=1e-15)  # in one plane
+    # The closing shaft: the authors' lc1 (0.2, +0.0452, 0) in link12 and lc2 / joint_ee
+    # (0.2, -0.041, 0) in link22 (forbal5.xacro) are one point, p_c.
+    np.testing.assert_allclose(jp["p_c12"] + [0.0, 0.0452, 0.0], jp["p_c"], atol=1e-14)
+    np.testing.assert_allclose(jp["p_c22"] + [0.0, -0.041, 0.0], jp["p_c"], atol=1e-14)
+    d = jp["p_e"] - jp["p_c"]
+    np.testing.assert_allclose(np.hypot(d[:, 0], d[:, 2]), g.tool_extension_m, atol=1e-14)
+    np.testing.assert_allclose(d[:, 1], g.tool_y_offset_m, atol=1e-15)
     # Parallelogram: p_b -> j12 is parallel to j22 -> p_c (links 11 and 22).
-    np.testing.assert_allclose(jp["j12"] - jp["p_b"], jp["p_c"] - jp["j22"], atol=1e-14)
+    np.testing.assert_allclose(jp["j12"] - jp["p_b"], jp["p_c22"] - jp["j22"], atol=1e-14)
 
 
 def test_passive_joints_are_the_interior_angle() -> None:
@@ -221,7 +231,8 @@ def test_forbal2_reasons_for_crafted_poses() -> None:
     assert res.ok.tolist() == [False] * 5 + [True]
     assert res.joint.tolist() == [-1] * 6
     assert np.isnan(res.q[:5]).all()
-    assert "out of reach: |p_e - p_b| = 0.45045 m outside [0.05, 0.45] m" in res.describe(0)
+    # l = 0.2 m, L = l + 25 mm (forbal2.yaml ee_length).
+    assert "out of reach: |p_e - p_b| = 0.425425 m outside [0.025, 0.425] m" in res.describe(0)
     assert "not finite" in res.describe(3)
 
 
@@ -272,29 +283,31 @@ def test_interior_angle_reports_the_binding_passive_joint() -> None:
 
 
 def test_forbal5_reasons_for_crafted_poses() -> None:
-    robot = load_robot("forbal5")
+    robot = with_limits(load_robot("forbal5"), q0=[-3.0, 3.0])  # theirs is +-pi: never binds
     q = np.array([0.2, 0.6, 0.7, 0.3, -0.4])
     good = fk(robot, q)
     behind = good.copy()
-    behind[:2] = [-np.hypot(*good[:2]), -1e-12]  # q0 = atan2 -> -pi: past the q0 limit
+    behind[:2] = [-np.hypot(*good[:2]), -1e-12]  # q0 near -pi: past the q0 limit
     yaw_pi = good.copy()
-    yaw_pi[4] = wrap_angle(q[0] + np.pi)  # q4 = q0 - yaw = -pi: past the q4 limit
-    q3_out = fk(robot, [0.2, 0.1, 0.7, 2.05, 0.0])
-    up = fk(robot, [0.2, 0.3, 0.7, 0.3 + np.pi / 2, -0.4])
-    up[3] = np.pi / 2  # joint-4 axis horizontal
+    yaw_pi[4] = wrap_angle(q[0] + np.pi)  # q4 = yaw - q0 = pi: past the q4 limit
+    q3_out = fk(robot, [0.2, 0.1, 0.7, 2.05, 0.0])  # q3 above 1.55
+    up = fk(robot, [0.2, 0.3, 0.7, -0.3 - np.pi / 2, -0.4])
+    up[3] = np.pi / 2  # joint-4 axis horizontal (pitch = -q11 - q3)
     axis_far = [0.0, 0.0, 0.9, 0.0, 0.0]  # on the mount axis, too high
-    axis_fold = [0.0, 0.0, 0.3, 0.0, 0.0]  # on the axis: in reach, but past q11 (and q22)
-    poses = np.array([good, behind, yaw_pi, q3_out, up, axis_far, [2, 0, 0, 0, 0], axis_fold])
+    # On the axis at a height the five-bar reaches: joint 4 sits 2.1 mm beside the radial plane,
+    # so no q0 puts it there.
+    axis_near = [0.0, 0.0, 0.3, 0.0, 0.0]
+    poses = np.array([good, behind, yaw_pi, q3_out, up, axis_far, [2, 0, 0, 0, 0], axis_near])
     poses = np.vstack([poses, good])
     poses[-1, 3] = np.nan
     res = reachability(robot, poses)
-    assert res.reason.tolist() == [0, 2, 2, 2, 3, 1, 1, 2, 4]
+    assert res.reason.tolist() == [0, 2, 2, 2, 3, 1, 1, 1, 4]
     joints = [res.names[j] if j >= 0 else None for j in res.joint]
-    assert joints == [None, "q0", "q4", "q3", None, None, None, "q11", None]
+    assert joints == [None, "q0", "q4", "q3", None, None, None, None, None]
     assert np.isnan(res.q[5:]).all()  # no q0 on the mount axis
     np.testing.assert_allclose(res.q[0], q, atol=1e-12)
     assert "singular pitch 1.5708 rad" in res.describe(4)
-    assert "on the mount axis" in res.describe(5)
+    assert "less than the 0.0021 m the implement point sits beside" in res.describe(7)
     # Accepting the horizontal axis: the same pose solves and round-trips.
     relaxed = reachability(robot, up, singular_pitch_cos=0.0)
     assert bool(relaxed.ok)
@@ -302,9 +315,13 @@ def test_forbal5_reasons_for_crafted_poses() -> None:
 
 
 def test_forbal5_reachable_point_on_the_mount_axis_is_singular() -> None:
-    # An implement offset pointing back by 0.25 m lets joint 4 reach the mount axis.
-    robot = with_offset(load_robot("forbal5"), [-0.25, 0.0, 0.0])
-    q = np.array([0.0, 0.5, 0.6, 0.5, 0.0])
+    # All in one plane, an implement offset pointing back by 0.25 m lets joint 4 reach the axis.
+    base = load_robot("forbal5")
+    flat = base.geometry.model_copy(
+        update={"joint_y_m": [0.0, 0.0], "ee_y_offset_m": 0.0, "tool_y_offset_m": 0.0}
+    )
+    robot = with_offset(base.model_copy(update={"geometry": flat}), [-0.25, 0.0, 0.0])
+    q = np.array([0.0, 0.5, 0.6, -0.5, 0.0])  # pitch 0
     pose = fk(robot, q)
     pose[0] = 0.0
     res = reachability(robot, pose)
@@ -320,7 +337,7 @@ def test_q4_is_wrapped() -> None:
         pose[4] = yaw
         q = ik(robot, pose)
         assert -np.pi < q[4] <= np.pi
-        np.testing.assert_allclose(q[4], wrap_angle(0.3 - yaw))
+        np.testing.assert_allclose(q[4], wrap_angle(yaw - 0.3))
     np.testing.assert_allclose(wrap_angle([np.pi, -np.pi, 3 * np.pi, 0.0]), [np.pi] * 3 + [0.0])
 
 
@@ -334,7 +351,7 @@ def test_strict_ik_names_the_first_bad_pose() -> None:
     assert "1 more unreachable" in str(err)
     assert err.where == "pose 2"
     assert err.value == [0.9, 0.3]
-    assert err.allowed == pytest.approx((0.05, 0.45))
+    assert err.allowed == pytest.approx((0.025, 0.425))
     with pytest.raises(KinematicsError, match=r"pose 1 .*joint limit q21"):
         ik(robot, np.array([[0.3, 0.25], fk(robot, [0.6, 1.33])]))
 

@@ -27,19 +27,41 @@ def test_forbal2_tables() -> None:
     assert r.interior_limits_rad == (0.3, 2.9)
     assert r.velocity_limit_rad_s == 7.0
     assert r.geometry.link_length_m == 0.2
-    # Table I total without counter masses: 1405.1 g; Table III totals with counter masses.
+    # Table I total without counter masses: 1405.1 g, the authors' CAD masses rounded to 0.1 g
+    # body by body (six bodies: within 0.3 g); Table III totals with counter masses.
     total = sum(b.mass_kg for b in r.bodies.values())
-    assert total == pytest.approx(1.4051, abs=1e-6)
+    assert total == pytest.approx(1.4051, abs=3e-4)
     for config, with_cm in (("theoretical", 1.8476), ("actual", 1.8218)):
-        assert total + sum(r.counter_mass_set(config).values()) == pytest.approx(with_cm, abs=1e-6)
+        assert total + sum(r.counter_mass_set(config).values()) == pytest.approx(with_cm, abs=3e-4)
     assert r.servo("q11").id == 1 and r.servo("q21").id == 2
-    assert (r.servo("q21").position_p_gain, r.servo("q21").position_d_gain) == (14000, 16000)
+    # The authors' forbal2.ros2_control.xacro (Table V has 14000 / 16000 for this row).
+    assert (r.servo("q21").position_p_gain, r.servo("q21").position_d_gain) == (15000, 18000)
+    assert r.bus.baud == 115200
+
+
+def test_forbal2_geometry_is_the_authors() -> None:
+    """forbal2.yaml / forbal2.xacro: p_b, planes, p_c and the 25 mm tool extension."""
+    g = load_robot("forbal2").geometry
+    assert g.base_point_m == [0.01616, 0.2275]
+    assert g.joint_y_m == [-0.0431, 0.0431]
+    assert g.closed_loop_y_m == pytest.approx(0.0021, abs=1e-12)
+    assert g.tool_extension_m == 0.025 and g.tool_y_m == pytest.approx(0.0021, abs=1e-12)
+
+
+def test_forbal5_geometry_is_the_authors() -> None:
+    """forbal5.xacro: p_b 0.046 + 0.2275 m up, joint 3 at y -16.9 mm, joint 4 back at +2.1 mm."""
+    g = load_robot("forbal5").geometry
+    assert g.base_point_m == [0.0, 0.2735] and g.mount_height_m == 0.046
+    assert g.tool_y_m == pytest.approx(-0.0169, abs=1e-12)
+    assert g.implement_y_m == pytest.approx(0.0021, abs=1e-12)
 
 
 def test_forbal5_tables() -> None:
     r = load_robot("forbal5")
     assert r.joint_names == ("q0", "q11", "q21", "q3", "q4")
-    assert [r.servo(j).id for j in r.joint_names] == [3, 1, 2, 4, 5]
+    assert [r.servo(j).id for j in r.joint_names] == [0, 1, 2, 3, 4]
+    assert (r.servo("q21").position_p_gain, r.servo("q21").position_d_gain) == (14000, 16000)
+    assert r.bus.baud == 115200
     assert r.motors[r.servo("q0").model].model_number == 1020
     assert r.motors[r.servo("q3").model].model_number == 1090
     total = sum(b.mass_kg for b in r.bodies.values())
@@ -64,7 +86,7 @@ def test_counter_mass_configurations() -> None:
 
 def test_user_copy_changes_payload(tmp_path: Path) -> None:
     text = resources.files("forbal_core").joinpath("robots/forbal2.toml").read_text("utf-8")
-    text = text.replace("mass_kg = 0.0437", "mass_kg = 0.1000")
+    text = text.replace("mass_kg = 0.04366081", "mass_kg = 0.1000")
     path = tmp_path / "heavy.toml"
     path.write_text(text)
     assert load_robot(path).bodies["ee"].mass_kg == 0.1
@@ -170,3 +192,16 @@ def test_forbal2_has_no_implement_or_mount() -> None:
     data["geometry"]["mount_height_m"] = 0.05
     with pytest.raises(RobotConfigError, match="no mount"):
         robot_from_dict(data)
+
+
+def test_authors_cad_tensors_load_in_their_data_frames() -> None:
+    """forbal5.xacro: link11's ixy as written; the EE motor's values in their ee_motor frame."""
+    r = load_robot("forbal5")
+    assert r.bodies["link11"].inertia_kg_m2.tensor[0, 1] == -0.00020385
+    motor = r.bodies["ee_motor"]
+    # Their ee_motor frame: x = our z, y = -our x, z = -our y.
+    np.testing.assert_allclose(
+        motor.com_in_frame_m, [0.01200346, 0.01739333, 0.00137859], atol=1e-9
+    )
+    inertia = motor.inertia_in_frame_kg_m2
+    np.testing.assert_allclose(np.diag(inertia), [1.572e-5, 2.704e-5, 2.692e-5], atol=1e-12)

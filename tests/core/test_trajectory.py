@@ -10,7 +10,8 @@ from scipy.interpolate import PchipInterpolator
 
 from forbal_core.errors import TrajectoryError
 from forbal_core.kinematics import Reason, fk, reachability
-from forbal_core.paper_trajectories import NUMBERS, paper_program
+from forbal_core.paper_trajectories import NUMBERS, Reading, paper_program
+from forbal_core.programs import check_program
 from forbal_core.robot import load_robot
 from forbal_core.trajectory import (
     MAX_SAMPLES,
@@ -32,8 +33,9 @@ ROBOT5 = load_robot("forbal5")
 
 
 def _circle2(n: int = 41, period: float = 8.0) -> Waypoints:
+    # The authors' circle (centre (0.30, 0.22) m): inside their arm's limits.
     th = 2 * np.pi * np.arange(n) / (n - 1)
-    pts = np.stack([0.25 + 0.05 * np.cos(th), 0.22 + 0.05 * np.sin(th)], axis=1)
+    pts = np.stack([0.30 + 0.05 * np.cos(th), 0.22 + 0.05 * np.sin(th)], axis=1)
     return Waypoints(np.linspace(0.0, period, n), pts, "task")
 
 
@@ -362,17 +364,29 @@ def test_long_program_grows_linearly_in_samples() -> None:
     assert np.isfinite(traj.qdd).all()
 
 
+#: The text's readings that leave the authors' arm's limits (docs/paper-readings.md): its
+#: figure of 8 (circles through their midpoint, r 0.0354 m) and its circle centred (0.25, 0.22)
+#: reach x = 0.21 m at z = 0.25 m, where q21 passes 1.28 rad; as Forbal-5's trajectory 2 the
+#: circle passes q11's 1.45 rad.
+TEXT_OUTSIDE = {("forbal2", 3): "q21", ("forbal2", 4): "q21", ("forbal5", 2): "q11"}
+
+
+@pytest.mark.parametrize("reading", ["authors", "text"])
 @pytest.mark.parametrize(("variant", "number"), [(v, n) for v, ns in NUMBERS.items() for n in ns])
-def test_paper_trajectories_are_feasible(variant: str, number: int) -> None:
+def test_paper_trajectories_are_feasible(variant: str, number: int, reading: Reading) -> None:
     robot = ROBOT2 if variant == "forbal2" else ROBOT5
-    prog = paper_program(variant, number)
-    result = check(
-        robot, prog.waypoints, space=prog.interpolation_space, accel_time_s=0.5, **AUTHORS
-    )
+    prog = paper_program(variant, number, reading=reading)
+    result = check_program(prog, robot)
+    if reading == "text" and (variant, number) in TEXT_OUTSIDE:
+        assert not result.feasible
+        joint = TEXT_OUTSIDE[(variant, number)]
+        assert any(f"joint limit {joint}" in p.message for p in result.problems), result.problems
+        return
     assert result.feasible, [p.message for p in result.problems]
     traj = result.trajectory
     assert traj is not None
-    assert traj.duration_s == pytest.approx(prog.duration_s)
+    assert traj.duration_s == pytest.approx(prog.duration_s)  # keep-duration
+    assert traj.n_samples == round(prog.duration_s / 0.01) + 2
     assert np.abs(traj.qd).max() < robot.velocity_limit_rad_s
 
 

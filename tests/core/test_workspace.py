@@ -36,8 +36,10 @@ def test_exact_and_grid_agree(name: str) -> None:
     if robot.is_spatial:
         assert exact.volume_m3 is not None and grid.volume_m3 is not None
         assert grid.volume_m3 == pytest.approx(exact.volume_m3, rel=2e-3)
-        # Pappus over the q0 limits (+-3.1 rad) is 6.2 / 2 pi of the full turn.
-        assert exact.volume_full_turn_m3 == pytest.approx(exact.volume_m3 * 2 * np.pi / 6.2)
+        # Pappus over the q0 limits (the authors': +-pi) against the full turn.
+        lo, hi = robot.joint_limits_rad["q0"]
+        turn = min(hi - lo, 2 * np.pi)
+        assert exact.volume_full_turn_m3 == pytest.approx(exact.volume_m3 * 2 * np.pi / turn)
     else:
         assert exact.volume_m3 is None
 
@@ -63,9 +65,10 @@ def test_outline_lies_on_the_boundary(name: str) -> None:
     robot = load_robot(name)
     outline = workspace_outline(robot)
     assert outline.ndim == 2 and outline.shape[1] == 2 and outline.shape[0] > 500
+    y4 = robot.geometry.implement_y_m  # the plane joint 4 moves in (2.1 mm beside the axis)
     if robot.is_spatial:
         z = np.zeros(len(outline))
-        poses = np.column_stack([outline[:, 0], z, outline[:, 1], z, z])
+        poses = np.column_stack([outline[:, 0], z + y4, outline[:, 1], z, z])
     else:
         poses = outline
     assert reachability(robot, poses).ok.all()
@@ -76,15 +79,27 @@ def test_outline_lies_on_the_boundary(name: str) -> None:
     near = outline[::7, None, :] + ring[None, :, :]
     if robot.is_spatial:
         z = np.zeros(near.shape[:-1])
-        near = np.stack([near[..., 0], z, near[..., 1], z, z], axis=-1)
+        near = np.stack([near[..., 0], z + y4, near[..., 1], z, z], axis=-1)
     ok = reachability(robot, near).ok
     assert ok.any(axis=1).all() and (~ok).any(axis=1).all()
 
 
-def test_forbal5_cross_section_can_split_near_pitch_pi() -> None:
+def test_forbal5_cross_section_is_one_piece_on_the_authors_limits() -> None:
+    # q3 = wrap(-q11 - pitch) in [-2.0, 1.55] leaves a gap of 2 pi - 3.55 = 2.73 rad in q11,
+    # wider than q11's range (2.72 rad): at no pitch do two bands fit.
     robot = load_robot("forbal5")
+    for pitch in np.linspace(-np.pi, np.pi, 73):
+        assert len(joint_regions(robot, pitch_rad=float(pitch))) <= 1
+
+
+def test_forbal5_cross_section_can_split_near_pitch_pi() -> None:
+    # With q3 in [-2, 2] the gap is 2.28 rad: at pitch 2.93 both q11 bands fit.
+    base = load_robot("forbal5")
+    robot = base.model_copy(
+        update={"joint_limits_rad": {**base.joint_limits_rad, "q3": [-2.0, 2.0]}}
+    )
     regions = joint_regions(robot, pitch_rad=2.93)
-    assert len(regions) == 2  # q3 = wrap(q11 + pitch) fits its limits in two q11 bands
+    assert len(regions) == 2  # q3 = wrap(-q11 - pitch) fits its limits in two q11 bands
     outline = workspace_outline(robot, pitch_rad=2.93)
     assert np.isnan(outline).any(axis=1).sum() == 1
     exact = exact_workspace(robot, pitch_rad=2.93)
@@ -138,9 +153,19 @@ def _circle(cx: float, cz: float, r: float, n: int = 2000) -> np.ndarray:
     return np.column_stack([cx + r * np.cos(t), cz + r * np.sin(t)])
 
 
-TRAJ1 = _segments([(0.22, 0.22), (0.32, 0.32), (0.42, 0.32), (0.32, 0.22), (0.22, 0.22)])
-TRAJ3 = np.vstack([_circle(0.235, 0.225, 0.025), _circle(0.285, 0.175, 0.025)])
-TRAJ4 = _circle(0.25, 0.22, 0.05)
+def _ellipse(cx: float, cz: float, n: int = 2000) -> np.ndarray:
+    t = np.linspace(0.0, 2.0 * np.pi, n)
+    return np.column_stack([cx + 0.05 * np.cos(t), cz + 0.025 * np.sin(t)])
+
+
+# The authors' scripts (forbal2_commands_trapezoid.txt, forbal5_commands.txt).
+TRAJ1 = _segments([(0.22, 0.22), (0.32, 0.32), (0.42, 0.22), (0.32, 0.12), (0.22, 0.22)])
+TRAJ3 = np.vstack([_ellipse(0.26, 0.225), _ellipse(0.26, 0.175)])
+TRAJ4 = _circle(0.30, 0.22, 0.05)
+# The paper's text: circles centred (0.235, 0.225) and (0.285, 0.175); a circle centred
+# (0.25, 0.22). Both reach x = 0.21 m at z = 0.25 m, where q21 passes its 1.28 rad limit.
+TEXT3 = np.vstack([_circle(0.235, 0.225, 0.025), _circle(0.285, 0.175, 0.025)])
+TEXT4 = _circle(0.25, 0.22, 0.05)
 
 
 def _f5(xz: np.ndarray, yaw: float) -> np.ndarray:
@@ -151,7 +176,7 @@ def _f5(xz: np.ndarray, yaw: float) -> np.ndarray:
 def _forbal5_traj3(n: int = 2000) -> np.ndarray:
     t = np.linspace(0.0, 2.0 * np.pi, n)
     z = np.zeros(n)
-    return np.column_stack([0.3 + z, 0.1 * np.cos(t), 0.3 + 0.1 * np.sin(t), z, z])
+    return np.column_stack([0.3 + z, 0.05 * np.cos(t), 0.30 + 0.05 * np.sin(t), z, z])
 
 
 def _margin(robot: Robot, poses: np.ndarray) -> float:
@@ -166,19 +191,38 @@ def _margin(robot: Robot, poses: np.ndarray) -> float:
     return float(min((q - lim[:, 0]).min(), (lim[:, 1] - q).min(), (s - lo).min(), (hi - s).min()))
 
 
-@pytest.mark.parametrize("path", [TRAJ1, TRAJ3, TRAJ4], ids=["traj1", "traj3", "traj4"])
-def test_forbal2_paper_trajectories_are_reachable(path: np.ndarray) -> None:
-    assert _margin(load_robot("forbal2"), path) > 0.1
+@pytest.mark.parametrize(
+    ("path", "min_margin"),
+    [(TRAJ1, 0.1), (TRAJ3, 0.03), (TRAJ4, 0.1), (TEXT3, 0.01)],
+    ids=["traj1", "traj3", "traj4", "text3"],
+)
+def test_forbal2_paper_trajectories_are_reachable(path: np.ndarray, min_margin: float) -> None:
+    # Margins on the authors' arm: 0.107, 0.038, 0.143 rad; the text's circles 0.015 rad.
+    assert _margin(load_robot("forbal2"), path) > min_margin
+
+
+def test_the_papers_text_circle_leaves_the_authors_limits() -> None:
+    """The text's trajectory 4 (centre (0.25, 0.22)) passes q21's limit by up to 53 mrad on
+    Forbal-2 and q11's by 2 mrad as Forbal-5's trajectory 2: the authors' scripts moved it."""
+    res = reachability(load_robot("forbal2"), TEXT4)
+    bad = res.first_failure()
+    assert bad is not None and res.names[int(res.joint[bad])] == "q21"
+    over = float(np.nanmax(res.q[:, 1])) - 1.28
+    assert 0.05 < over < 0.056
+    res5 = reachability(load_robot("forbal5"), _f5(TEXT4, -1.570796))
+    bad = res5.first_failure()
+    assert bad is not None and res5.names[int(res5.joint[bad])] == "q11"
+    assert 0.0015 < float(np.nanmax(res5.q[:, 1])) - 1.45 < 0.0025
 
 
 @pytest.mark.parametrize(
-    ("poses", "min_margin"),
-    [(_f5(TRAJ1, 0.0), 0.1), (_f5(TRAJ4, -np.pi / 2), 1e-4), (_forbal5_traj3(), 0.01)],
+    "poses",
+    [_f5(TRAJ1, 0.0), _f5(TRAJ4, -1.570796), _forbal5_traj3()],
     ids=["traj1", "traj2", "traj3"],
 )
-def test_forbal5_paper_trajectories_are_reachable(poses: np.ndarray, min_margin: float) -> None:
-    # Trajectory 2 passes within 0.0003 rad of q11's upper limit (see docs/kinematics.md).
-    assert _margin(load_robot("forbal5"), poses) > min_margin
+def test_forbal5_paper_trajectories_are_reachable(poses: np.ndarray) -> None:
+    # Margins on the authors' arm: 0.140, 0.195, 0.131 rad.
+    assert _margin(load_robot("forbal5"), poses) > 0.1
 
 
 # ------------------------------------------------------------------ command line

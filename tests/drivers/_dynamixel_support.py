@@ -86,3 +86,17 @@ def with_random_servos(robot: Robot, rng: np.random.Generator) -> Robot:
         for s in robot.servos
     ]
     return robot.model_copy(update={"servos": servos})
+
+
+#: The servo IDs of the authors' arm (forbal5.ros2_control.xacro in yjvyas/forbal).
+AUTHORS_IDS = {"q0": 0, "q11": 1, "q21": 2, "q3": 3, "q4": 4}
+#: Their bus rate.
+AUTHORS_BAUD = 115_200
+
+
+def authors_wiring(robot: Robot) -> Robot:
+    """``robot`` with the authors' servo IDs (ID 0 included) and their 115200 baud bus, as
+    their arm is wired (a no-op on robot files that carry those values)."""
+    servos = [s.model_copy(update={"id": AUTHORS_IDS[s.joint]}) for s in robot.servos]
+    bus = robot.bus.model_copy(update={"baud": AUTHORS_BAUD})
+    return robot.model_copy(update={"servos": servos, "bus": bus})

@@ -94,7 +94,9 @@ def test_connect_writes_the_configuration(robot2: Robot) -> None:
                           emu.register(sid, "max_position_limit"))  # fmt: skip
                 assert limits == _expected_tick_limits(lo, hi)
                 assert emu.register(sid, "position_p_gain") == servo.position_p_gain
-                assert emu.register(sid, "position_d_gain") == servo.position_d_gain
+                # q21's D = 18000 (the authors' code) is clamped to the register's 16383
+                d_gain = min(servo.position_d_gain, 16383)
+                assert emu.register(sid, "position_d_gain") == d_gain
                 assert emu.register(sid, "position_i_gain") == servo.position_i_gain
                 assert emu.register(sid, "profile_velocity") == 0
                 assert emu.register(sid, "bus_watchdog") == 0  # torque is off: not armed
@@ -106,6 +108,7 @@ def test_connect_writes_the_configuration(robot2: Robot) -> None:
             assert "servo 1 (q11): operating_mode was 4, set to 3" in notes
             assert "servo 1 (q11): drive_mode was 1, set to 0" in notes
             assert "servo 2 (q21): homing_offset was 100, set to 0" in notes
+            assert "18000 clamped to 16383" in notes  # their forbal2.ros2_control.xacro, q21
         # a second connect finds everything in place and rewrites nothing
         with driver(robot2, emu) as drv:
             assert drv.report is not None
@@ -249,10 +252,12 @@ def test_busy_polling_driver_on_a_polling_emulator_moves_the_arm(robot2: Robot) 
 def test_forbal5_connects_clamps_and_moves(robot5: Robot) -> None:
     with emulator(robot5) as emu, driver(robot5, emu) as drv:
         assert drv.report is not None
-        assert any("18000 clamped to 16383" in n for n in drv.report.notes)  # Table V, q21
-        assert emu.register(2, "position_d_gain") == 16383
+        # The authors' code gives Forbal-5's q21 14000 / 16000 (Table V: 15000 / 18000): in range.
+        assert not any("clamped" in n for n in drv.report.notes)
+        assert emu.register(2, "position_d_gain") == 16000
         q21 = drv.report.servos[robot5.joint_names.index("q21")]
-        assert q21.gains == Gains(p=15000, i=0, d=16383)
+        assert q21.gains == Gains(p=14000, i=0, d=16000)
+        assert [s.servo_id for s in drv.report.servos] == [0, 1, 2, 3, 4]  # the authors' IDs
         drv.set_torque(True)
         start = drv.read_state()
         goal = start.q_rad + np.array([0.2, 0.1, -0.1, 0.3, -0.4])
@@ -326,23 +331,23 @@ def test_not_connected_calls_raise(robot2: Robot, emu2: BusEmulator) -> None:
 def test_writes_needing_stuffing_are_sent_stuffed(robot5: Robot) -> None:
     assert needs_stuffing([0x03, 0x64, 0x00, 0xFF, 0xFF, 0xFD, 0xFD])
     assert not needs_stuffing([0x83, 0x74, 0x00, 0x04, 0x00, 1, 0xFF, 0x0F, 0, 0])
-    # XM430 (ID 3): Goal PWM = -1 (FF FF) then Goal Current = -515 (FD FD): FF FF FD FD
+    # XM430 (ID 0, q0): Goal PWM = -1 (FF FF) then Goal Current = -515 (FD FD): FF FF FD FD
     data = bytes([0xFF, 0xFF, 0xFD, 0xFD])
     with emulator(robot5) as emu, driver(robot5, emu) as drv:
         bus = drv.bus
         # the SDK alone sends it unstuffed: the servo drops a byte and refuses the write
-        result, error = bus._ph.writeTxRx(bus._handler, 3, 100, 4, list(data))
+        result, error = bus._ph.writeTxRx(bus._handler, 0, 100, 4, list(data))
         assert result == sdk.COMM_SUCCESS and error != 0
-        assert emu.register(3, "goal_current") != -515
-        bus.write_bytes(3, 100, data)
+        assert emu.register(0, "goal_current") != -515
+        bus.write_bytes(0, 100, data)
         assert bus.stats.stuffed_writes == 1
-        assert (emu.register(3, "goal_pwm"), emu.register(3, "goal_current")) == (-1, -515)
+        assert (emu.register(0, "goal_pwm"), emu.register(0, "goal_current")) == (-1, -515)
         # the same bytes in a Sync Write (the driver's cycle path): stuffed as well
-        bus.write_bytes(3, 100, bytes(4))
-        bus.sync_write_bytes(100, 4, [3], data)
+        bus.write_bytes(0, 100, bytes(4))
+        bus.sync_write_bytes(100, 4, [0], data)
         assert bus.stats.stuffed_writes == 2
-        bus.ping(3)  # a round trip: the broadcast has been processed
-        assert (emu.register(3, "goal_pwm"), emu.register(3, "goal_current")) == (-1, -515)
+        bus.ping(0)  # a round trip: the broadcast has been processed
+        assert (emu.register(0, "goal_pwm"), emu.register(0, "goal_current")) == (-1, -515)
 
 
 def test_sync_write_sends_each_servo_its_own_value(robot2: Robot, emu2: BusEmulator) -> None:

@@ -189,7 +189,7 @@ def test_reboot_waits_until_the_servo_answers_again(robot2: Robot) -> None:
         drv.reboot("q21")
         assert drv.bus.stats.failures > failures  # pings went unanswered while it booted
         assert (drv.read_state().hardware_error == 0).all()
-        assert emu.register(2, "position_d_gain") == robot2.servo("q21").position_d_gain
+        assert emu.register(2, "position_d_gain") == min(robot2.servo("q21").position_d_gain, 16383)
 
 
 @pytest.mark.parametrize(
@@ -271,3 +271,24 @@ def test_port_closing_at_a_given_time(robot2: Robot) -> None:
                 drv.write_goal(drv.read_state().q_rad)
                 emu.advance(0.01)
         assert not drv.connected
+
+
+@pytest.mark.parametrize("cause,torque_off", [("overheating", True), ("input_voltage", False)])
+def test_hardware_error_text_follows_the_shutdown_register(
+    robot2: Robot, emu2: BusEmulator, cause: str, torque_off: bool
+) -> None:
+    with driver(robot2, emu2) as drv:
+        drv.set_torque(True)
+        drv.read_state()
+        emu2.trigger_hardware_error(2, cause)
+        with pytest.raises(ServoHardwareError) as info:
+            drv.read_state()
+        # Default Shutdown 0x34: overheating switches torque off, an input-voltage error not.
+        assert bool(emu2.register(2, "torque_enable")) is not torque_off
+        if torque_off:
+            assert "switched its torque off (Shutdown 0x34)" in info.value.message
+        else:
+            assert "its torque stays on (Shutdown 0x34 does not include" in info.value.message
+        drv.reboot("q21")
+        assert (drv.read_state().hardware_error == 0).all()
+        drv.set_torque(False)

@@ -58,7 +58,11 @@ def mapped_robot(name: str) -> Robot:
     """The shipped robot with the servo mappings of :data:`MAPPINGS`."""
     robot = load_robot(name)
     servos = [s.model_copy(update=MAPPINGS[name].get(s.joint, {})) for s in robot.servos]
-    return robot.model_copy(update={"servos": servos})
+    limits = dict(robot.joint_limits_rad)
+    if robot.is_spatial:
+        # The authors' q0 and q4 limits are +-pi: a whole turn, no room for a zero offset.
+        limits.update(q0=[-3.0, 3.0], q4=[-3.0, 3.0])
+    return robot.model_copy(update={"servos": servos, "joint_limits_rad": limits})
 
 
 # ---------------------------------------------------------------- the mapping, written by hand

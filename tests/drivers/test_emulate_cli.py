@@ -65,7 +65,8 @@ def test_help_gives_the_fault_grammar() -> None:
 def test_help_lists_the_bus_rates_and_the_sdk_limit() -> None:
     text = _flat(_emulate("--help").stdout)
     assert "one of " + ", ".join(str(b) for b in sorted(BAUD_RATES.values())) in text
-    assert "A pty ignores the host's baud setting: only --wire-timing uses this rate" in text
+    assert "robot file's [bus] baud" in text
+    assert "a servo answers only when the host's side of the pty is set to the servo's own" in text
     for baud in SDK_REFUSED_BAUDS:
         assert f"dynamixel-sdk cannot set {baud}" in text
 

@@ -117,7 +117,9 @@ def bus2(robot2: Robot) -> Iterator[Bus]:
     yield from _bus(robot2, counter_masses="none")
 
 
-IDS5 = {1: 1080, 2: 1080, 3: 1020, 4: 1090, 5: 1090}
+# The authors' wiring (forbal5.ros2_control.xacro): q0 = 0 (XM430), q11 = 1, q21 = 2 (XC430),
+# q3 = 3, q4 = 4 (2XL430).
+IDS5 = {0: 1020, 1: 1080, 2: 1080, 3: 1090, 4: 1090}
 
 
 def test_ping_each_id_and_broadcast(bus5: Bus) -> None:
@@ -127,7 +129,7 @@ def test_ping_each_id_and_broadcast(bus5: Bus) -> None:
     assert result == COMM_RX_TIMEOUT
     found, result = bus5.ph.broadcastPing(bus5.port)
     assert result == COMM_SUCCESS
-    assert list(found) == [1, 2, 3, 4, 5]  # replies in ID order
+    assert list(found) == [0, 1, 2, 3, 4]  # replies in ID order
     assert {k: v[0] for k, v in found.items()} == IDS5
 
 
@@ -158,7 +160,7 @@ def test_range_and_limit_errors(bus5: Bus) -> None:
     port, ph = bus5.port, bus5.ph
     assert ph.write1ByteTxRx(port, 2, ADDR_TORQUE, 2) == (COMM_SUCCESS, ERR_RANGE)
     assert ph.write1ByteTxRx(port, 2, ADDR_OPMODE, 2) == (COMM_SUCCESS, ERR_RANGE)
-    assert ph.write1ByteTxRx(port, 3, ADDR_OPMODE, 0) == (COMM_SUCCESS, 0)  # XM: current mode
+    assert ph.write1ByteTxRx(port, 0, ADDR_OPMODE, 0) == (COMM_SUCCESS, 0)  # XM: current mode
     assert ph.write1ByteTxRx(port, 2, ADDR_OPMODE, 0) == (COMM_SUCCESS, ERR_RANGE)  # XC: none
     assert ph.write2ByteTxRx(port, 2, ADDR_P, 16384) == (COMM_SUCCESS, ERR_RANGE)
     assert ph.write2ByteTxRx(port, 2, ADDR_P, 16383) == (COMM_SUCCESS, 0)
@@ -167,8 +169,8 @@ def test_range_and_limit_errors(bus5: Bus) -> None:
     assert ph.write4ByteTxRx(port, 2, ADDR_GOAL, 3001) == (COMM_SUCCESS, ERR_LIMIT)
     assert ph.write4ByteTxRx(port, 2, ADDR_GOAL, 3000) == (COMM_SUCCESS, 0)
     # Goal Current exists on the XM only; on an XC address 102 is a gap -> access error
-    assert ph.write2ByteTxRx(port, 3, 102, 100) == (COMM_SUCCESS, 0)
-    assert ph.write2ByteTxRx(port, 3, 102, 1194) == (COMM_SUCCESS, ERR_LIMIT)
+    assert ph.write2ByteTxRx(port, 0, 102, 100) == (COMM_SUCCESS, 0)
+    assert ph.write2ByteTxRx(port, 0, 102, 1194) == (COMM_SUCCESS, ERR_LIMIT)
     assert ph.write2ByteTxRx(port, 1, 102, 100) == (COMM_SUCCESS, ERR_ACCESS)
     # half of a 4-byte item
     assert ph.write2ByteTxRx(port, 1, ADDR_GOAL, 100) == (COMM_SUCCESS, ERR_LENGTH)
@@ -270,7 +272,10 @@ def test_sync_write_goal_then_arm_moves_there(bus2: Bus) -> None:
     for j in robot.joint_names:
         s = robot.servo(j)
         assert ph.write2ByteTxRx(port, s.id, ADDR_P, s.position_p_gain) == (COMM_SUCCESS, 0)
-        assert ph.write2ByteTxRx(port, s.id, ADDR_D, s.position_d_gain) == (COMM_SUCCESS, 0)
+        # q21's D = 18000 (the authors' code) is above the register's 16383: clamped as the
+        # driver does.
+        d_gain = min(s.position_d_gain, 16383)
+        assert ph.write2ByteTxRx(port, s.id, ADDR_D, d_gain) == (COMM_SUCCESS, 0)
         assert ph.write1ByteTxRx(port, s.id, ADDR_TORQUE, 1) == (COMM_SUCCESS, 0)
     q_start = emu.joint_state().q_rad
     sw = GroupSyncWrite(port, ph, ADDR_GOAL, 4)
@@ -303,12 +308,12 @@ def test_sync_write_goal_then_arm_moves_there(bus2: Bus) -> None:
 
 def test_present_current_on_xm(bus5: Bus) -> None:
     emu, port, ph = bus5.emu, bus5.port, bus5.ph
-    assert ph.write1ByteTxRx(port, 3, ADDR_TORQUE, 1) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 0, ADDR_TORQUE, 1) == (COMM_SUCCESS, 0)
     emu.set_external_torque([0.8, 0.0, 0.0, 0.0, 0.0])  # push the mount; the XM holds
     emu.advance(0.5)
     st = emu.joint_state()
     servo, motor = units.servo_and_motor(emu.robot, "q0")
-    raw = units.to_signed(ph.read2ByteTxRx(port, 3, ADDR_LOAD)[0], 2)
+    raw = units.to_signed(ph.read2ByteTxRx(port, 0, ADDR_LOAD)[0], 2)
     assert raw == int(units.N_m_to_current_raw(servo, motor, st.tau_motor_N_m[0]))
     assert raw != 0
     tau = units.current_raw_to_N_m(servo, motor, raw)
@@ -320,21 +325,21 @@ def test_bulk_read_and_bulk_write(bus5: Bus) -> None:
     bw = GroupBulkWrite(port, ph)
     assert bw.addParam(1, ADDR_LED, 1, [1])
     assert bw.addParam(3, ADDR_P, 2, list(p.le_bytes(1234, 2)))
-    assert bw.addParam(5, 112, 4, list(p.le_bytes(777, 4)))
+    assert bw.addParam(4, 112, 4, list(p.le_bytes(777, 4)))
     assert bw.txPacket() == COMM_SUCCESS
     time.sleep(0.02)
     br = GroupBulkRead(port, ph)
     assert br.addParam(1, ADDR_LED, 1)
     assert br.addParam(3, ADDR_P, 2)
-    assert br.addParam(5, 112, 4)
+    assert br.addParam(4, 112, 4)
     assert br.txRxPacket() == COMM_SUCCESS
     assert br.getData(1, ADDR_LED, 1) == 1
     assert br.getData(3, ADDR_P, 2) == 1234
-    assert br.getData(5, 112, 4) == 777
+    assert br.getData(4, 112, 4) == 777
     assert bus5.ph.write2ByteTxRx(port, 3, ADDR_P, 4321) == (COMM_SUCCESS, 0)
     assert br.fastBulkRead() == COMM_SUCCESS
     assert br.getData(3, ADDR_P, 2) == 4321
-    assert br.getData(5, 112, 4) == 777
+    assert br.getData(4, 112, 4) == 777
 
 
 def test_stuffing_both_directions_and_the_sdk_tx_bug(bus5: Bus) -> None:
@@ -343,21 +348,21 @@ def test_stuffing_both_directions_and_the_sdk_tx_bug(bus5: Bus) -> None:
     data = p.le_bytes(-1, 2) + p.le_bytes(-515, 2)
     assert data == b"\xff\xff\xfd\xfd"
     # the SDK sends it unstuffed: the servo removes the "stuffed" FD -> 3 data bytes
-    assert ph.writeTxRx(port, 3, 100, 4, list(data)) == (COMM_SUCCESS, ERR_LENGTH)
-    assert ph.read2ByteTxRx(port, 3, 102)[0] == 1193  # unchanged default
+    assert ph.writeTxRx(port, 0, 100, 4, list(data)) == (COMM_SUCCESS, ERR_LENGTH)
+    assert ph.read2ByteTxRx(port, 0, 102)[0] == 1193  # unchanged default
     # correctly stuffed, the same write succeeds
-    frame = p.encode_instruction(3, p.Instruction.WRITE, p.write_params(100, data))
+    frame = p.encode_instruction(0, p.Instruction.WRITE, p.write_params(100, data))
     assert b"\xff\xff\xfd\xfd\xfd" in frame
     (reply,) = bus5.raw(frame)
-    assert isinstance(reply, p.Packet) and (reply.id, reply.error) == (3, 0)
+    assert isinstance(reply, p.Packet) and (reply.id, reply.error) == (0, 0)
     # the reply to a read holds FF FF FD in its data: the emulator stuffs, the SDK unstuffs
-    raw = bus5.raw(p.encode_instruction(3, p.Instruction.READ, p.read_params(100, 4)))
+    raw = bus5.raw(p.encode_instruction(0, p.Instruction.READ, p.read_params(100, 4)))
     assert isinstance(raw[0], p.Packet) and b"\xff\xff\xfd\xfd\xfd" in raw[0].raw
     assert raw[0].params == data
-    assert ph.read4ByteTxRx(port, 3, 100) == (p.from_le(data), COMM_SUCCESS, 0)
+    assert ph.read4ByteTxRx(port, 0, 100) == (p.from_le(data), COMM_SUCCESS, 0)
     # FF FF FD followed by another byte needs no stuffing: fine through the SDK
-    assert ph.write4ByteTxRx(port, 3, 20, -131073 & 0xFFFFFFFF) == (COMM_SUCCESS, 0)
-    assert units.to_signed(ph.read4ByteTxRx(port, 3, 20)[0], 4) == -131073
+    assert ph.write4ByteTxRx(port, 0, 20, -131073 & 0xFFFFFFFF) == (COMM_SUCCESS, 0)
+    assert units.to_signed(ph.read4ByteTxRx(port, 0, 20)[0], 4) == -131073
 
 
 def test_crc_errors_both_ways(bus5: Bus) -> None:
@@ -415,12 +420,12 @@ def test_bus_watchdog_stops_goals(bus5: Bus) -> None:
 
 def test_status_return_level(bus5: Bus) -> None:
     port, ph = bus5.port, bus5.ph
-    assert ph.write1ByteTxRx(port, 5, 68, 1) == (COMM_SUCCESS, 0)
-    assert ph.write1ByteTxRx(port, 5, ADDR_LED, 1)[0] == COMM_RX_TIMEOUT  # no reply to writes
-    assert ph.read1ByteTxRx(port, 5, ADDR_LED) == (1, COMM_SUCCESS, 0)  # but the write happened
-    bus5.emu.set_register(5, "status_return_level", 0)
-    assert ph.read1ByteTxRx(port, 5, ADDR_LED)[1] == COMM_RX_TIMEOUT
-    assert ph.ping(port, 5)[1] == COMM_SUCCESS  # ping always answers
+    assert ph.write1ByteTxRx(port, 4, 68, 1) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 4, ADDR_LED, 1)[0] == COMM_RX_TIMEOUT  # no reply to writes
+    assert ph.read1ByteTxRx(port, 4, ADDR_LED) == (1, COMM_SUCCESS, 0)  # but the write happened
+    bus5.emu.set_register(4, "status_return_level", 0)
+    assert ph.read1ByteTxRx(port, 4, ADDR_LED)[1] == COMM_RX_TIMEOUT
+    assert ph.ping(port, 4)[1] == COMM_SUCCESS  # ping always answers
 
 
 def test_wire_timing_delays_replies(robot2: Robot) -> None:
@@ -527,21 +532,21 @@ def test_process_mode(robot5: Robot) -> None:
         port = PortHandler(emu.port_path)
         assert port.openPort()
         ph = PacketHandler(2.0)
-        assert ph.ping(port, 3) == (1020, COMM_SUCCESS, 0)
-        emu.trigger_hardware_error(3, "input_voltage")
-        value, result, error = ph.read2ByteTxRx(port, 3, 144)  # Present Input Voltage
+        assert ph.ping(port, 0) == (1020, COMM_SUCCESS, 0)
+        emu.trigger_hardware_error(0, "input_voltage")
+        value, result, error = ph.read2ByteTxRx(port, 0, 144)  # Present Input Voltage
         assert result == COMM_SUCCESS and error == p.ALERT_BIT and value < 95
-        assert emu.register(3, "hardware_error_status") == 1
+        assert emu.register(0, "hardware_error_status") == 1
         with pytest.raises(Exception, match="no emulated servo"):
             emu.register(42, "id")
         # the 2XL430 on q4 follows a goal in real time
-        assert ph.write1ByteTxRx(port, 5, ADDR_TORQUE, 1) == (COMM_SUCCESS, 0)
-        goal = ph.read4ByteTxRx(port, 5, ADDR_GOAL)[0] + 300
-        assert ph.write4ByteTxRx(port, 5, ADDR_GOAL, goal) == (COMM_SUCCESS, 0)
+        assert ph.write1ByteTxRx(port, 4, ADDR_TORQUE, 1) == (COMM_SUCCESS, 0)
+        goal = ph.read4ByteTxRx(port, 4, ADDR_GOAL)[0] + 300
+        assert ph.write4ByteTxRx(port, 4, ADDR_GOAL, goal) == (COMM_SUCCESS, 0)
         deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and abs(emu.register(5, "present_position") - goal) > 30:
+        while time.monotonic() < deadline and abs(emu.register(4, "present_position") - goal) > 30:
             time.sleep(0.05)
-        assert abs(ph.read4ByteTxRx(port, 5, ADDR_POS)[0] - goal) <= 30
+        assert abs(ph.read4ByteTxRx(port, 4, ADDR_POS)[0] - goal) <= 30
         assert emu.joint_state().t_s > 0.0
         assert emu.running
         emu.close_port()
@@ -564,13 +569,16 @@ def test_forbal_emulate_command(tmp_path: Path) -> None:
         text=True,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + 120.0  # a loaded machine starts processes slowly
         while not link.is_symlink() and time.monotonic() < deadline:
             time.sleep(0.05)
         assert link.is_symlink(), proc.stderr.read() if proc.poll() is not None else "no link"
         port = PortHandler(str(link))
         assert port.openPort()
         ph = PacketHandler(2.0)
+        assert port.setBaudRate(57600)  # not the servos' rate: as on a wire, nobody answers
+        assert ph.broadcastPing(port) == ({}, COMM_RX_TIMEOUT)
+        assert port.setBaudRate(load_robot("forbal2").bus.baud)  # the robot file's rate
         found, result = ph.broadcastPing(port)
         assert result == COMM_SUCCESS and sorted(found) == [1, 2]
         port.closePort()

@@ -59,9 +59,17 @@ def _patient_sdk() -> Iterator[None]:
     port_handler.LATENCY_TIMER = before
 
 
+#: A five-servo bus numbered 1-5 (XM430 at 3, the 2XL430's axes at 4 and 5). These tests are
+#: about the protocol, and this layout keeps ID 0 free and the XM430 away from the factory-reset
+#: ID 1; the authors' wiring (IDs 0-4) is what test_emulator.py and the driver tests run.
+BUS_IDS = {"q0": 3, "q11": 1, "q21": 2, "q3": 4, "q4": 5}
+
+
 @pytest.fixture(scope="module")
 def robot5() -> Robot:
-    return load_robot("forbal5")
+    robot = load_robot("forbal5")
+    servos = [s.model_copy(update={"id": BUS_IDS[s.joint]}) for s in robot.servos]
+    return robot.model_copy(update={"servos": servos})
 
 
 class Bus:

@@ -12,15 +12,21 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from tests.frontend.conftest import (
     Stack,
+    choose,
     click,
     tab,
     wait_text,
     wait_until,
 )
+
+#: Browser tests on a shared, loaded machine: generous.
+pytestmark = pytest.mark.timeout(2400)
+
 
 GOOD_CSV = "t_s,x_mm,z_mm\n0,240,240\n1,300,300\n2,360,260\n"
 BAD_CSV = "t_s,x_mm,z_mm\n0,240,240\n1,abc,300\n2,360,260\n"
@@ -54,7 +60,7 @@ def test_page_loads_and_connects(stack: Stack, operator_tab: Any) -> None:
 
 def test_arm_moves_when_jogged(stack: Stack, operator: Any) -> None:
     page = operator
-    tab(page, "Jog")
+    tab(page, "Teach")
     page.wait_for_timeout(1500)
     before_px = canvas(page)
     q0 = q_of(stack)
@@ -74,7 +80,7 @@ def test_add_waypoint_creates_backend_waypoint(stack: Stack, operator: Any) -> N
     tab(page, "Teach")
     click(page, "Add waypoint (current pose)")
     wait_text(page, "1 waypoints, unsaved")  # a program needs two; the first stays in the tab
-    tab(page, "Jog")
+    tab(page, "Teach")
     q_start = q_of(stack)
     click(page, "q11 +")
     # Wait for the jog to start before waiting for it to end: "idle" also holds before it began.
@@ -116,6 +122,26 @@ def test_uploaded_csv_becomes_program_and_path_appears(
     assert changed_fraction(before_px, canvas(page)) > 0.001  # the path and markers are drawn
 
 
+def test_paper_preset_time_law_shows_and_changes_in_the_program_tab(
+    stack: Stack, operator: Any
+) -> None:
+    page = operator
+    tab(page, "Program")
+    choose(page, "Preset", "forbal2 trajectory 1")
+    click(page, "Load preset")
+    # The authors' diamond keeps its 4 s: 402 samples, keep-duration, zero end tangents.
+    wait_text(page, "4.00 s · 402 samples (task space, keep-duration, t_a 0.5 s, zero end")
+    prog = next(p for p in stack.api.programs() if p["name"] == "forbal2_traj1")
+    assert (prog["time_law"], prog["end_tangents"]) == ("keep-duration", "zero")
+    choose(page, "Time law", "extend")
+    wait_text(page, "4.50 s · 451 samples (task space, extend, t_a 0.5 s, zero end")
+    click(page, "Save")
+    wait_until(
+        lambda: stack.api.program(prog["id"])["time_law"] == "extend", 60.0, "the saved time law"
+    )
+    assert stack.api.program(prog["id"])["end_tangents"] == "zero"
+
+
 def test_bad_file_shows_its_error(stack: Stack, operator: Any, tmp_path: Path) -> None:
     page = operator
     tab(page, "Program")
@@ -137,6 +163,7 @@ def test_click_in_the_arm_plane_adds_a_waypoint(stack: Stack, operator: Any) -> 
     click(page, "New program")
     tab(page, "Teach")
     wait_text(page, "0 waypoints, unsaved")
+    page.get_by_text("Gizmo and clicks", exact=True).first.click()  # a folder, closed at first
     page.get_by_label("Clicking the arm plane adds a waypoint", exact=True).check()
     # The camera looks at (0.16, 0, 0.27) m, so the middle of the view is near that point of the
     # plane y = 0 (the docked panels shift the view's centre a little).

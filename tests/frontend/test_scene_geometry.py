@@ -51,13 +51,19 @@ def test_links_end_at_the_joints_and_the_tool(name: str) -> None:
         l = robot.geometry.link_length_m
         assert np.allclose(seg["link11"][1], jp["j12"])
         assert np.allclose(seg["link21"][1], jp["j22"])
-        assert np.allclose(seg["link12"], (jp["j12"], jp["p_c"]))
-        assert np.allclose(seg["link22"][1], jp["p_e"])
+        assert np.allclose(seg["link12"], (jp["j12"], jp["p_c12"]))
+        assert np.allclose(seg["link22"][1], jp["p_c22"])
+        assert np.allclose(seg["ee"], (jp["p_c"], jp["p_e"]))
         # The drawn links keep their lengths (tails of l behind the joints).
         assert np.linalg.norm(seg["link11"][1] - seg["link11"][0]) == pytest.approx(2 * l)
         assert np.linalg.norm(seg["link21"][1] - seg["link21"][0]) == pytest.approx(2 * l)
-        total22 = 2 * l + robot.geometry.tool_extension_m
-        assert np.linalg.norm(seg["link22"][1] - seg["link22"][0]) == pytest.approx(total22)
+        assert np.linalg.norm(seg["link22"][1] - seg["link22"][0]) == pytest.approx(2 * l)
+        # The closing shaft spans the two link planes (the authors': 2 x 43.1 mm).
+        g = robot.geometry
+        span = g.joint_y_m[1] - g.joint_y_m[0]
+        assert np.linalg.norm(seg["closing"][1] - seg["closing"][0]) == pytest.approx(span)
+        ee = np.hypot(g.tool_extension_m, g.tool_y_offset_m)
+        assert np.linalg.norm(seg["ee"][1] - seg["ee"][0]) == pytest.approx(ee)
         tip = fk(robot, q)
         if name == "forbal2":
             assert np.allclose(jp["p_e"][[0, 2]], tip)
@@ -128,7 +134,8 @@ def test_forbal5_gizmo_rings_are_the_implement_frame() -> None:
     robot = load_robot("forbal5")
     for q in random_q("forbal5", 20):
         pose = np.asarray(fk(robot, q), dtype=float)
-        pitch_ring, yaw_ring, q0 = ring_orientations(pose)
+        pitch_ring, yaw_ring, q0 = ring_orientations(pose, side_m=robot.geometry.implement_y_m)
+        assert q0 == pytest.approx(q[0], abs=1e-12)  # the mount angle, 2.1 mm off atan2(y, x)
         R = vtf.SO3(pitch_ring).as_matrix() @ vtf.SO3(yaw_ring).as_matrix()
         assert np.allclose(R, frame_motion(robot, q)["implement"].R, atol=1e-9)
         assert np.allclose(vtf.SO3(pitch_ring).as_matrix()[:, 1], rot_z(q[0]) @ [0, 1, 0])

@@ -158,3 +158,37 @@ def test_link_with_two_parents_refused(tmp_path: Path) -> None:
     with pytest.raises(UrdfError, match="child of both") as err:
         _tree(f)
     assert err.value.where == "link[name=link12]"
+
+
+def test_cli_xacro_args_and_package_path(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``forbal robot import-urdf X.xacro --arg ring:=0.3 --package-path DIR`` prints the file."""
+    from forbal_core.cli import main
+
+    pkg = write_package(tmp_path / "ws", "arm_pkg")
+    (pkg / "urdf" / "arm.xacro").write_text(
+        '<?xml version="1.0"?><robot xmlns:xacro="http://www.ros.org/wiki/xacro">'
+        '<xacro:macro name="arm">'
+        + five_bar_xml("forbal2").split("\n", 2)[2].rsplit("</robot>", 1)[0]
+        + "</xacro:macro></robot>"
+    )
+    top = tmp_path / "elsewhere" / "lab.urdf.xacro"  # not inside the package: needs the path
+    top.parent.mkdir()
+    top.write_text(
+        '<?xml version="1.0"?><robot name="lab" xmlns:xacro="http://www.ros.org/wiki/xacro">'
+        '<xacro:arg name="ring" default="0.25"/>'
+        '<xacro:include filename="$(find arm_pkg)/urdf/arm.xacro"/><xacro:arm/>'
+        '<link name="link21_cm"><inertial><origin xyz="0 0 0"/><mass value="$(arg ring)"/>'
+        '<inertia ixx="1e-5" iyy="2e-5" izz="1e-5" ixy="0" ixz="0" iyz="0"/></inertial></link>'
+        '<joint name="j_cm" type="fixed"><parent link="link21"/><child link="link21_cm"/>'
+        '<origin xyz="-0.2 0 0"/></joint></robot>'
+    )
+    assert main(["robot", "import-urdf", str(top), "--arg", "ring:=0.3"]) == 2
+    assert "arm_pkg" in capsys.readouterr().err
+    args = ["robot", "import-urdf", str(top), "--arg", "ring:=0.3"]
+    assert main([*args, "--package-path", str(tmp_path / "ws" / "src")]) == 0
+    out = capsys.readouterr().out
+    assert "[counter_masses.sets.urdf]" in out and "link21 = 0.3 # link[name=link21_cm]" in out
+    assert main(["robot", "import-urdf", str(top), "--arg", "ring=0.3"]) == 2
+    assert "NAME:=VALUE" in capsys.readouterr().err

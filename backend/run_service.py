@@ -1,0 +1,111 @@
+"""Starting a run: the one path shared by ``POST /api/runs`` and the experiment executor.
+
+:meth:`RunService.launch` switches the counter masses the run asks for (through the one
+:class:`~backend.counter_masses.CounterMassState`), stores the run with its parameters (plus
+what every run records: program name, planned duration and samples, loop rate, driver) and
+starts it on the controller. If the controller refuses, the masses are switched back and the
+run record is deleted: a refused run leaves no trace.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any, Protocol
+
+from backend.config import Settings
+from backend.counter_masses import CounterMassState
+from backend.snapshot import Mode, StateSnapshot
+from backend.store import Store
+from forbal_core.dynamics import CounterMassSpec
+from forbal_core.trajectory import Trajectory
+
+
+class RunController(Protocol):
+    """What a run needs of the controller (``Controller`` or ``ControlClient``)."""
+
+    rate_hz: float
+
+    def snapshot(self) -> StateSnapshot:
+        """The latest snapshot."""
+        ...
+
+    def start_run(self, run_id: int, trajectory: Trajectory, *, repetitions: int = 1) -> None:
+        """Start a run from idle."""
+        ...
+
+
+class RunService:
+    """Creates and starts runs (see the module docstring).
+
+    Args:
+        settings: The server settings (robot, driver).
+        store: The store.
+        controller: The controller (or its client).
+        masses: The counter-mass configuration in use.
+    """
+
+    def __init__(
+        self,
+        settings: Settings,
+        store: Store,
+        controller: RunController,
+        masses: CounterMassState,
+    ) -> None:
+        self.settings = settings
+        self.store = store
+        self.controller = controller
+        self.masses = masses
+        #: Serialises run starts and counter-mass changes (mode check to start).
+        self.lock = threading.Lock()
+
+    def mode(self) -> Mode:
+        """The controller's mode now."""
+        return self.controller.snapshot().mode
+
+    def launch(
+        self,
+        *,
+        program_id: int | None,
+        program_name: str,
+        trajectory: Trajectory,
+        params: dict[str, Any],
+        repetitions: int = 1,
+        counter_masses: CounterMassSpec = None,
+    ) -> int:
+        """Store and start one run; returns its id. Call with :attr:`lock` held.
+
+        Args:
+            program_id: The stored program.
+            program_name: Its name (kept with the run).
+            trajectory: The validated trajectory.
+            params: Run parameters to store (the caller's; the common ones are added).
+            repetitions: How many times to play it.
+            counter_masses: Configuration to run with (None: the one in use).
+
+        Raises:
+            ControllerStateError, TrajectoryError, RobotConfigError: Refused (nothing stored,
+                the configuration in use restored).
+        """
+        previous = self.masses.config
+        changed = counter_masses is not None and counter_masses != previous
+        if changed:
+            self.masses.set(counter_masses)
+        stored = params | {
+            "program_name": program_name,
+            "duration_s": trajectory.duration_s,
+            "n_samples_planned": trajectory.n_samples,
+            "rate_hz": self.controller.rate_hz,
+            "driver": self.settings.driver,
+        }
+        run_id = self.store.create_run(
+            program_id=program_id, robot=str(self.settings.robot), params=stored
+        )
+        try:
+            self.controller.start_run(run_id, trajectory, repetitions=repetitions)
+        except Exception:
+            if changed:
+                self.masses.set(previous)
+            if self.store.get_run(run_id).status == "planned":
+                self.store.delete_run(run_id)  # refused before recording: leave no trace
+            raise
+        return run_id
