@@ -160,6 +160,30 @@ def test_snapshots_own_their_arrays_and_follow_status_changes() -> None:
 
 
 # ---------------------------------------------------------------------------------- goal ticks
+#: Forbal-5's full-turn joints: +-pi in the authors' forbal5.xacro.
+FULL_TURN = {"q0", "q4"}
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("direction", [1, -1])
+def test_shipped_joint_limits_fit_a_servo_turn_either_way_round(name: str, direction: int) -> None:
+    """The robot files' limits fit ticks 0..4095 of a servo mounted either way round, so a lab
+    that reverses a servo's direction need not touch the limits; the Position Limits lie at most
+    one tick inside them, and the full-turn joints keep the authors' +-pi but for a few ticks."""
+    robot = load_robot(name)
+    for s in robot.servos:
+        servo = s.model_copy(update={"direction": direction})
+        lo, hi = robot.joint_limits_rad[s.joint]
+        t_min, t_max = tick_limits(robot, servo)
+        assert units.TICK_MIN <= t_min < t_max <= units.TICK_MAX
+        q_ends = sorted(float(units.ticks_to_rad(servo, t)) for t in (t_min, t_max))
+        assert lo - 1e-12 <= q_ends[0] < lo + units.RAD_PER_TICK
+        assert hi - units.RAD_PER_TICK < q_ends[1] <= hi + 1e-12
+        if s.joint in FULL_TURN:
+            assert hi - lo > 2.0 * np.pi - 3.0 * units.RAD_PER_TICK
+            assert t_max - t_min >= units.TICK_MAX - 3
+
+
 def _driver_with_limits(robot: Robot) -> DynamixelDriver:
     """A driver that never connects, with the Position Limits connect() would write."""
     drv = DynamixelDriver(robot, port="/dev/null")
