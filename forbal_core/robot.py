@@ -299,9 +299,9 @@ class MotorModel(_Model):
 
 
 class Servo(_Model):
-    """The servo driving one actuated joint (Table V gains in register units).
+    """The servo driving one actuated joint (position gains in register units).
 
-    Gains are stored as the paper gives them (Table V has D = 18000 for Forbal-5 q21, above the
+    Gains are stored as the authors' code sets them (Forbal-2 q21 has D = 18000, above the
     X-series register range 0-16383); the Dynamixel driver clamps to the model range and says so.
 
     The joint angle is ``q = direction * (ticks - 2048) * 2*pi/4096 / gear + zero_offset_rad``.

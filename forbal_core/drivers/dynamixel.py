@@ -15,8 +15,8 @@ the USB latency timer from :mod:`.dynamixel_latency`, connect-time setup from
 3. with torque off (:meth:`torque_disabled`, previous state restored): Return Delay Time 0,
    Operating Mode 3 (position), Drive Mode reverse bit 0 (signs live in units.py), Homing Offset
    0 (calibration lives in ``zero_offset_rad``), Min/Max Position Limit from the joint limits
-   (rounded inwards), Table V gains clamped to 0..16383 (each clamp reported), profile off,
-   Bus Watchdog cleared; EEPROM items are written only when they differ;
+   (rounded inwards), the robot file's gains clamped to 0..16383 (each clamp reported), profile
+   off, Bus Watchdog cleared; EEPROM items are written only when they differ;
 4. chooses Fast Sync Read when every servo's firmware is >= 45 and a probe read succeeds;
 5. arms the Bus Watchdog (``watchdog_ms``) for servos whose torque is on, so they stop if the host
    goes silent.

@@ -23,7 +23,7 @@ Conventions (X series, Protocol 2.0, ROBOTIS e-Manual):
   b = torque_offset < 0 gives a deadband of |I| < -b / k).
 * Motor torque is at the servo's output shaft; the joint torque is ``direction * gear * tau``.
 * Position gains: ``K_PP = P / 128``, ``K_PI = I / 65536``, ``K_PD = D / 16``; each register is
-  0..16383 (Table V has D = 18000 for Forbal-5 q21: :func:`clamp_gains` clamps and reports).
+  0..16383 (the authors' Forbal-2 q21 has D = 18000: :func:`clamp_gains` clamps and reports).
 * PWM: 885 = 100 % duty. Input voltage 0.1 V per unit, temperature 1 C per unit.
 """
 
@@ -376,7 +376,7 @@ class GainClamp:
 def clamp_gains(p: int, i: int, d: int, *, where: str = "") -> GainClamp:
     """Clamp Position P/I/D gain registers to 0..16383 and report each change.
 
-    Example: Forbal-5 q21 has D = 18000 in Table V; the register takes at most 16383.
+    Example: the authors' Forbal-2 q21 has D = 18000; the register takes at most 16383.
     """
     out: dict[str, int] = {}
     notes: list[str] = []

@@ -19,8 +19,10 @@ from forbal_core.drivers.sim import SIM_TEMPERATURE_C, SIM_VOLTAGE_V, SimDriver
 from forbal_core.dynamics import dynamics_model
 from forbal_core.errors import DriverError
 from forbal_core.kinematics import fk
+from forbal_core.paper_trajectories import paper_program
+from forbal_core.programs import validate_program
 from forbal_core.robot import Robot, load_robot
-from forbal_core.trajectory import Trajectory, Waypoints, plan
+from forbal_core.trajectory import Trajectory
 
 #: Documented bounds (docs/simulator.md): trajectory 4 tracked by the simulated Forbal-2.
 TRAJ4_JOINT_ERROR_RAD = 0.006
@@ -166,9 +168,20 @@ def test_hardware_error_latches_until_reboot(forbal2: Robot) -> None:
     assert d.read_state().torque_enabled.all()
 
 
-def test_gains_are_clamped_to_the_register_range(forbal5: Robot) -> None:
+def test_gains_are_clamped_to_the_register_range(forbal2: Robot, forbal5: Robot) -> None:
+    # The authors' Forbal-2 q21 D (forbal2.ros2_control.xacro) does not fit the register.
+    s = forbal2.servo("q21")
+    assert s.position_d_gain > units.GAIN_MAX
+    g2 = _sim(forbal2).physics.gains("q21")
+    assert (g2.p, g2.i, g2.d) == (s.position_p_gain, s.position_i_gain, units.GAIN_MAX)
     d = _sim(forbal5)
-    assert d.physics.gains("q21").d == units.GAIN_MAX  # Table V's 18000 does not fit
+    for servo in forbal5.servos:  # all of Forbal-5's fit: in use as the robot file has them
+        g = d.physics.gains(servo.joint)
+        assert (g.p, g.i, g.d) == (
+            servo.position_p_gain,
+            servo.position_i_gain,
+            servo.position_d_gain,
+        )
     g = d.set_gains("q11", p=20000, i=0, d=-5)
     assert (g.p, g.i, g.d) == (units.GAIN_MAX, 0, 0)
     with pytest.raises(DriverError):
@@ -218,11 +231,10 @@ class Run:
 
 
 def _trajectory4(robot: Robot) -> Trajectory:
-    """Paper, Forbal-2 trajectory 4: a circle of radius 0.05 m about (0.25, 0.22) m in 8 s,
-    41 waypoints 0.2 s apart (starting on the +x side, counter-clockwise: our reading)."""
-    th = np.linspace(0.0, 2.0 * np.pi, 41)
-    poses = np.stack([0.25 + 0.05 * np.cos(th), 0.22 + 0.05 * np.sin(th)], axis=-1)
-    return plan(robot, Waypoints(t_s=0.2 * np.arange(41), values=poses, space="task"))
+    """Forbal-2 trajectory 4 as the authors ran it (their forbal2_commands_trapezoid.txt): a
+    circle of radius 0.05 m about (0.30, 0.22) m from (0.25, 0.22) m, counter-clockwise, 41
+    waypoints 0.2 s apart, their time law (keeps the 8 s, t_a 0.5 s, zero end tangents)."""
+    return validate_program(paper_program("forbal2", 4), robot)
 
 
 def _run(robot: Robot, counter_masses: str, *, every_ms: int) -> Run:

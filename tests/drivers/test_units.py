@@ -115,10 +115,18 @@ def test_current_needs_constant(robot5: Robot) -> None:
 def test_gains_scale_and_clamp(robot5: Robot) -> None:
     kp, ki, kd = units.gains_to_si(128, 65536, 16)
     assert (float(kp), float(ki), float(kd)) == (1.0, 1.0, 1.0)
-    s = robot5.servo("q21")
+    # The authors' code sets Forbal-2 q21's D above the register (forbal2.ros2_control.xacro)
+    s = load_robot("forbal2").servo("q21")
+    assert s.position_d_gain > units.GAIN_MAX and s.position_p_gain <= units.GAIN_MAX
     g = units.clamp_gains(s.position_p_gain, s.position_i_gain, s.position_d_gain, where="q21")
-    assert (g.p, g.i, g.d) == (15000, 0, 16383)
-    assert len(g.clamped) == 1 and "18000" in g.clamped[0] and "16383" in g.clamped[0]
+    assert (g.p, g.i, g.d) == (s.position_p_gain, s.position_i_gain, units.GAIN_MAX)
+    assert len(g.clamped) == 1
+    assert f"D gain {s.position_d_gain} clamped to {units.GAIN_MAX}" in g.clamped[0]
+    # ... and Forbal-5 q21's within it: kept as they are, nothing reported
+    s5 = robot5.servo("q21")
+    g5 = units.clamp_gains(s5.position_p_gain, s5.position_i_gain, s5.position_d_gain)
+    assert (g5.p, g5.i, g5.d) == (s5.position_p_gain, s5.position_i_gain, s5.position_d_gain)
+    assert g5.clamped == ()
     assert units.clamp_gains(100, -5, 50).i == 0
     assert units.clamp_gains(100, 0, 50).clamped == ()
 
