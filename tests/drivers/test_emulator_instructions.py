@@ -34,7 +34,7 @@ from dynamixel_sdk.protocol2_packet_handler import (
 from forbal_core.drivers import protocol as p
 from forbal_core.drivers import units
 from forbal_core.drivers.emulator import BusEmulator
-from forbal_core.drivers.tables import table_for
+from forbal_core.drivers.tables import BAUD_RATES, table_for
 from forbal_core.errors import DriverError
 from forbal_core.robot import Robot, load_robot
 
@@ -45,6 +45,8 @@ ADDR_BAUD, ADDR_RDT, ADDR_OPMODE, ADDR_HOMING = 8, 9, 11, 20
 ADDR_TEMPERATURE_LIMIT, ADDR_MIN_VOLTAGE, ADDR_MAX_POSITION = 31, 34, 48
 ADDR_TORQUE, ADDR_LED, ADDR_SRL, ADDR_REGISTERED, ADDR_P = 64, 65, 68, 69, 84
 ADDR_GOAL, ADDR_POS, ADDR_VOLTAGE, ADDR_TEMPERATURE = 116, 132, 144, 146
+#: Baud Rate register value of each rate, bit/s.
+BAUD_INDEX = {rate: index for index, rate in BAUD_RATES.items()}
 #: The Clear instruction's parameters for "reset the multi-turn count" (e-Manual, Clear).
 CLEAR_MULTI_TURN = [0x01, 0x44, 0x58, 0x4C, 0x22]
 
@@ -75,7 +77,7 @@ def robot5() -> Robot:
 class Bus:
     """An emulator (own process, manual clock) with an SDK port and packet handler on it."""
 
-    def __init__(self, emu: BusEmulator, *, baud: int = 1_000_000) -> None:
+    def __init__(self, emu: BusEmulator, *, baud: int) -> None:
         self.emu = emu
         self.port = PortHandler(emu.port_path)
         assert self.port.openPort() and self.port.setBaudRate(baud)
@@ -109,7 +111,7 @@ class Bus:
 
 def _bus(robot: Robot, **options: Any) -> Iterator[Bus]:
     with emulator(robot, **options) as emu:
-        bus = Bus(emu, baud=options.get("baud", 1_000_000))
+        bus = Bus(emu, baud=options.get("baud", robot.bus.baud))  # the emulator's default
         try:
             yield bus
         finally:
@@ -297,20 +299,24 @@ def _defaults(model: int) -> list[int]:
     return [table.at(address).default for address, _, _ in CUSTOM]  # type: ignore[union-attr]
 
 
-def test_factory_reset_0x02_keeps_id_and_baud(bus5: Bus) -> None:
+def test_factory_reset_0x02_keeps_id_and_baud(robot5: Robot, bus5: Bus) -> None:
     port, ph = bus5.port, bus5.ph
+    # the bus runs at the robot file's rate (the authors' 115200), not the factory 57600
+    bus_index = BAUD_INDEX[robot5.bus.baud]
+    assert bus_index != table_for(1020).item("baud_rate").default
+    assert _read(bus5, 3, ADDR_BAUD, 1) == bus_index
     _customise(bus5, 3)
     assert _custom_values(bus5, 3) == [value for _, _, value in CUSTOM]
     assert ph.factoryReset(port, 3, 0x02) == (COMM_SUCCESS, 0)
-    assert ph.ping(port, 3) == (1020, COMM_SUCCESS, 0)  # same ID, same 1 Mbps
-    assert _read(bus5, 3, ADDR_BAUD, 1) == 3
+    assert ph.ping(port, 3) == (1020, COMM_SUCCESS, 0)  # same ID, same rate: still heard
+    assert _read(bus5, 3, ADDR_BAUD, 1) == bus_index
     assert _custom_values(bus5, 3) == _defaults(1020)  # everything else: factory values
 
 
 def test_factory_reset_0x01_keeps_the_id_but_not_the_baud(bus5: Bus) -> None:
     _customise(bus5, 3)
     assert bus5.ph.factoryReset(bus5.port, 3, 0x01) == (COMM_SUCCESS, 0)
-    # back at 57600 bps: deaf on this 1 Mbps bus (checked through the emulator's hook)
+    # back at 57600 bps: deaf on this bus at the robot file's rate (the emulator's hook tells)
     assert bus5.ph.ping(bus5.port, 3)[1] == COMM_RX_TIMEOUT
     assert bus5.emu.register(3, "baud_rate") == 1
     assert bus5.emu.register(3, "return_delay_time") == 250
