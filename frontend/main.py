@@ -33,7 +33,6 @@ from forbal_core.robot_visual import Mesh
 from forbal_core.workspace import workspace_outline
 from frontend.client import BackendClient, BackendError, StateStream
 from frontend.draft import ProgramDraft
-from frontend.health import RunPace
 from frontend.plots import PLOT_POINTS, PLOT_RATE_HZ, LiveBuffer
 from frontend.scene import ArmDrawing, Trail, WorkspaceDrawing, add_floor
 from frontend.session import Session
@@ -41,15 +40,7 @@ from frontend.waypoints import path_segments
 
 log = logging.getLogger(__name__)
 
-#: Rate of the arm's pose updates, Hz. Every update makes the browser render the scene, which
-#: costs a software-WebGL browser tens of ms: 20 Hz keeps motion smooth and leaves the page
-#: time for its own work (docs/bench-console.md).
-SCENE_RATE_HZ = 20.0
-#: The drawn-state line is refreshed at most this often, Hz (a GUI update per tab).
-DRAWN_TEXT_RATE_HZ = 5.0
-#: Base reaction moment arrow: metres of arrow per N*m of the model moment.
-MOMENT_ARROW_M_PER_N_M = 0.25
-MOMENT_ARROW_RGB = (200, 60, 160)
+SCENE_RATE_HZ = 30.0
 PANEL_RATE_HZ = 4.0
 RUN_PATH_RGB = (60, 110, 220)
 
@@ -118,8 +109,6 @@ class ConsoleApp:
         self.stream = StateStream(self.api.base_url, token=token, rate_hz=50.0)
         self.buffer = LiveBuffer(self.robot.n_joints)
         self.stream.add_listener(self.buffer.append)
-        self.pace = RunPace()
-        self.stream.add_listener(lambda snap: self.pace.add(snap.get("run")))
         self.control_state: dict[str, Any] = {}
         self.sessions: dict[int, Session] = {}
         self._sessions_lock = threading.RLock()
@@ -129,7 +118,6 @@ class ConsoleApp:
         self._drawn_seq = -1
         self.drawn: tuple[int, float] | None = None  # (seq, t) of the pose last drawn
         self._run_path_id: int | None = None
-        self._drawn_text_at = 0.0
         self.scene_updates = 0
         self._build_scene()
         self.server.on_client_connect(self._connect)
@@ -167,19 +155,6 @@ class ConsoleApp:
             "/run_path", points=np.zeros((1, 2, 3)), colors=RUN_PATH_RGB, thickness=0.002
         )
         self.run_path.visible = False
-        self.moment_arrow = s.add_arrows(
-            "/base_moment",
-            points=np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 0.01]]], dtype=np.float32),
-            colors=MOMENT_ARROW_RGB,
-            shaft_radius=0.003,
-            head_radius=0.008,
-            head_length=0.018,
-        )
-        s.add_label("/base_moment_label", "M base (model)", position=(-0.04, -0.05, 0.0))
-        self._moment_tip: np.ndarray | None = None
-        # Image-based lighting samples an environment map for every pixel: in a software-WebGL
-        # browser that is most of a frame. The default lights alone light the arm well.
-        s.configure_environment_map(hdri=None)
         cam = self.server.initial_camera
         cam.fov = math.radians(45.0)  # three.js' 75 deg makes a 0.5 m arm look far away
         if self.robot.is_spatial:
@@ -210,32 +185,13 @@ class ConsoleApp:
                 pose = snap.get("pose") or []
                 if len(pose) == 5 and pose[3] is not None:
                     self.workspace.set_pitch(float(pose[3]))
-            self._draw_moment(snap.get("wrench") or {})
-            if self.scene_updates % 4 == 0:
+            if self.scene_updates % 3 == 0:
                 self.trail.flush()
         self.scene_updates += 1
-        now = time.monotonic()
-        if moved and now - self._drawn_text_at >= 1.0 / DRAWN_TEXT_RATE_HZ:
-            # At rest nothing changes in the browser; moving, the line follows at 5 Hz.
-            self._drawn_text_at = now
+        if moved:  # at rest nothing changes in the browser
             self.drawn = (seq, float(snap.get("t") or 0.0))
             for sess in self._session_list():
                 sess.status.show_drawn(*self.drawn)
-
-    def _draw_moment(self, wrench: dict[str, Any]) -> None:
-        """The model base reaction moment as an arrow at O (right-hand rule), if it changed
-        by more than 1 mm of arrow."""
-        m = np.array([wrench.get(k) for k in ("Mx", "My", "Mz")], dtype=float)
-        if not np.all(np.isfinite(m)):
-            return
-        tip = MOMENT_ARROW_M_PER_N_M * m
-        if self._moment_tip is not None and np.max(np.abs(tip - self._moment_tip)) < 1e-3:
-            return
-        self._moment_tip = tip
-        small = float(np.linalg.norm(tip)) < 2e-3
-        self.moment_arrow.visible = not small
-        if not small:
-            self.moment_arrow.points = np.array([[[0.0, 0.0, 0.0], tip]], dtype=np.float32)
 
     def _counter_masses(self, name: Any) -> str | dict[str, float] | None:
         """The masses of configuration ``name`` (``custom`` ones from the backend), kg."""

@@ -15,7 +15,6 @@ renders slowly for the first seconds).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import shutil
 import socket
@@ -45,7 +44,7 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 #: Generous waits: the machine is shared and Chromium renders WebGL in software.
-TIMEOUT_MS = 300_000
+TIMEOUT_MS = 30_000
 
 
 def free_port() -> int:
@@ -94,13 +93,11 @@ def _stop(proc: subprocess.Popen[Any]) -> None:
 
 
 @pytest.fixture(scope="module")
-def stack(request: Any) -> Iterator[Stack]:
-    """Backend + console subprocesses (see the module docstring); the simulated robot is the
-    test module's ``ROBOT`` (default ``forbal2``)."""
+def stack() -> Iterator[Stack]:
+    """Backend + console subprocesses (see the module docstring)."""
     data = Path(tempfile.mkdtemp(prefix="forbal-console-test-"))
-    robot = getattr(request.module, "ROBOT", "forbal2")
     args = argparse.Namespace(
-        backend_port=0, robot=robot, driver="sim", serial_port=None, data=str(data)
+        backend_port=0, robot="forbal2", driver="sim", serial_port=None, data=str(data)
     )
     backend, url = start_backend(args, timeout_s=240.0)
     port = free_port()
@@ -156,9 +153,8 @@ def _screenshot_on_failure(request: Any) -> Iterator[None]:
 
 
 @pytest.fixture(scope="module")
-def browser(stack: Stack, request: Any) -> Iterator[Any]:
-    """A headless Chromium context (fresh profile) for the module; the window is the module's
-    ``VIEWPORT`` (default 1400x900)."""
+def browser(stack: Stack) -> Iterator[Any]:
+    """A headless Chromium context (fresh profile) for the module."""
     playwright_sync = pytest.importorskip("playwright.sync_api")
     if not os.path.exists(CHROMIUM):
         pytest.skip(f"{CHROMIUM} missing (make test installs Debian chromium)")
@@ -169,7 +165,7 @@ def browser(stack: Stack, request: Any) -> Iterator[Any]:
             executable_path=CHROMIUM,
             args=CHROMIUM_ARGS,
             headless=True,
-            viewport=getattr(request.module, "VIEWPORT", {"width": 1400, "height": 900}),
+            viewport={"width": 1400, "height": 900},
         )
         ctx.set_default_timeout(TIMEOUT_MS)
         try:
@@ -227,7 +223,7 @@ def click(page: Any, name: str) -> None:
 
 def tab(page: Any, name: str) -> None:
     """Open one tab of the control panel."""
-    page.get_by_role("tab", name=name, exact=True).click()
+    page.get_by_role("tab", name=name).click()
 
 
 def wait_text(page: Any, text: str, timeout_ms: int = TIMEOUT_MS) -> None:
@@ -250,46 +246,8 @@ def take_control(page: Any) -> None:
     if page.get_by_text("control: this tab").count():
         return
     tab(page, "Status")
-    viewer = page.get_by_text("this tab is a viewer").count() > 0
     page.get_by_role("button", name="Take").first.click()
-    if viewer:  # taking control from another client asks first
-        wait_text(page, "Take over control?")
-        click(page, "Take over")
     wait_text(page, "control: this tab")
-
-
-def in_view(page: Any, locator: Any) -> bool:
-    """True if the element is visible and wholly inside the browser window."""
-    if not locator.is_visible():
-        return False
-    box = locator.bounding_box()
-    vp = page.viewport_size
-    return bool(
-        box
-        and box["x"] >= 0
-        and box["y"] >= 0
-        and box["x"] + box["width"] <= vp["width"]
-        and box["y"] + box["height"] <= vp["height"]
-    )
-
-
-def focus_view(page: Any) -> None:
-    """Click the 3D view (low in the middle, clear of panels and notices): it takes the keys."""
-    view = page.locator("canvas").first
-    box = view.bounding_box()
-    view.click(position={"x": box["width"] / 2, "y": box["height"] * 0.85})
-
-
-def close_notices(page: Any) -> None:
-    """Close every notification on screen (viser's software-WebGL notice among them)."""
-    for btn in page.locator(".mantine-Notification-closeButton").all():
-        with contextlib.suppress(Exception):  # already gone
-            btn.click(force=True, timeout=2000)
-
-
-def scroll_panel_to_end(page: Any, text: str) -> None:
-    """Scroll the control panel until the element with ``text`` (near the tab's end) shows."""
-    page.get_by_text(text, exact=True).filter(visible=True).first.scroll_into_view_if_needed()
 
 
 def choose(page: Any, label: str, option: str | None = None, *, index: int | None = None) -> None:

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pytest
 from PIL import Image
 
 from tests.frontend.conftest import (
@@ -23,10 +22,6 @@ from tests.frontend.conftest import (
     wait_text,
     wait_until,
 )
-
-#: Browser tests on a shared, loaded machine: generous.
-pytestmark = pytest.mark.timeout(2400)
-
 
 GOOD_CSV = "t_s,x_mm,z_mm\n0,240,240\n1,300,300\n2,360,260\n"
 BAD_CSV = "t_s,x_mm,z_mm\n0,240,240\n1,abc,300\n2,360,260\n"
@@ -60,7 +55,7 @@ def test_page_loads_and_connects(stack: Stack, operator_tab: Any) -> None:
 
 def test_arm_moves_when_jogged(stack: Stack, operator: Any) -> None:
     page = operator
-    tab(page, "Teach")
+    tab(page, "Jog")
     page.wait_for_timeout(1500)
     before_px = canvas(page)
     q0 = q_of(stack)
@@ -80,7 +75,7 @@ def test_add_waypoint_creates_backend_waypoint(stack: Stack, operator: Any) -> N
     tab(page, "Teach")
     click(page, "Add waypoint (current pose)")
     wait_text(page, "1 waypoints, unsaved")  # a program needs two; the first stays in the tab
-    tab(page, "Teach")
+    tab(page, "Jog")
     q_start = q_of(stack)
     click(page, "q11 +")
     # Wait for the jog to start before waiting for it to end: "idle" also holds before it began.
