@@ -6,8 +6,10 @@ latest snapshot and sends its cached JSON (``StateSnapshot.to_json()``: serialis
 by every client) only if it is newer than the last one sent. A slow client blocks only its own
 coroutine in ``send``; when it catches up it gets the newest snapshot, the ones in between are
 skipped. The loop never waits for a client and clients never wait for each other. While the loop
-runs below 90 % of its target rate (the CPU is starved), every stream sends at half its rate:
-the event loop then holds the interpreter lock less and the control loop gets it back.
+runs below 90 % of its target rate (the rate its bus carries; it is late when the CPU is starved
+or the bus slower than its model), every stream sends at half its rate. The loop runs in its own
+process (``backend/control``), so this no longer frees an interpreter lock for it; it takes the
+web process's CPU off a starved machine, where the loop competes with it for the cores.
 
 Messages from the client (optional, JSON text): ``{"type": "set_rate", "rate_hz": 10}`` changes
 the rate (1 Hz up to the loop's rate, at most 200 Hz), ``{"type": "ping"}`` is answered by
@@ -121,7 +123,7 @@ class _Session:
         try:
             while True:
                 # Control first: while the loop is behind (a starved CPU), the stream runs at
-                # half the rate asked, which gives the loop thread the interpreter back.
+                # half the rate asked, leaving the cores to the control process.
                 rate = rate_hz / 2.0 if throttled else rate_hz
                 # Hub.stream is an async generator (annotated AsyncIterator): closed on break.
                 gen = cast(AsyncGenerator[StateSnapshot, None], self.svc.hub.stream(rate_hz=rate))

@@ -59,7 +59,16 @@ def test_estop_is_allowed_from_loopback_without_token_or_lease(srv: LiveServer) 
     op.post("/api/control/release")
 
 
-def test_two_clients_compete_for_control(srv: LiveServer) -> None:
+@pytest.fixture
+def fresh_long_lease(server_factory: Callable[..., LiveServer]) -> LiveServer:
+    """A new server (nobody holds control) whose lease outlasts any request latency of a loaded
+    machine: the contest below is about who holds control, not about expiry (tested with the
+    short lease in test_lease_expires_without_renewal_and_commands_renew_it)."""
+    return server_factory("--lease-timeout", "120", env={"FORBAL_TOKEN": TOKEN})
+
+
+def test_two_clients_compete_for_control(fresh_long_lease: LiveServer) -> None:
+    srv = fresh_long_lease
     a, b = srv.client(), srv.client()
     ra = a.post("/api/control/acquire", json={"client_name": "console-A"})
     assert ra.status_code == 200

@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 
 from forbal_core.balance import center_of_mass
+from forbal_core.dynamics import inverse_dynamics
+from forbal_core.programs import Program, validate_program
 from forbal_core.robot import Body, Robot, load_robot
 from tests.backend.conftest import LiveServer, emulator, error_of, snapshot_of_store
 
@@ -26,7 +28,7 @@ pytestmark = pytest.mark.timeout(180)
 
 ROBOT = load_robot("forbal2")
 #: Two waypoints 1 s apart: 1.5 s with the 0.5 s speed-law ramps.
-SHORT = {
+SHORT: dict[str, Any] = {
     "name": "short swing",
     "space": "joint",
     "waypoints": [
@@ -62,6 +64,24 @@ def _wait_final(c: httpx.Client, exp_id: int, timeout_s: float = 90.0) -> list[d
             return seen
         assert time.monotonic() < end, f"experiment not done in {timeout_s} s: {seen[-1]}"
         time.sleep(0.1)
+
+
+def _predicted_mean_abs_my() -> dict[str, float]:
+    """Mean |My| (N*m) of the rigid model over the planned SHORT program, per counter-mass set:
+    inverse dynamics of the plan with the robot file's masses (the run's own defaults)."""
+    program = Program(
+        name=SHORT["name"],
+        robot=ROBOT.variant,
+        space=SHORT["space"],
+        t_s=tuple(w["t_s"] for w in SHORT["waypoints"]),
+        values=tuple(tuple(w["values"]) for w in SHORT["waypoints"]),
+    )
+    tr = validate_program(program, ROBOT)
+    out = {}
+    for config in ("none", "theoretical"):
+        w = inverse_dynamics(ROBOT, tr.q, tr.qd, tr.qdd, counter_masses=config).wrench
+        out[config] = float(np.mean(np.abs(w[:, 4])))
+    return out
 
 
 def _row(results: list[dict[str, Any]], metric: str) -> dict[str, Any]:
@@ -159,18 +179,25 @@ def test_experiment_end_to_end(live_server: LiveServer, ctl: httpx.Client, short
     assert all(r["n_samples"] + r["summary"]["timing"]["missed_cycles"] >= 140 for r in stored)
 
     # Balancing lowers the base moment and the joint torques (model wrench of the measured
-    # motion, measured torques of the simulated servos).
+    # motion, measured torques of the simulated servos). The base moment is what the rigid
+    # model predicts for the planned motion: on this slow swing My is the weight moment (its
+    # inertial part is < 1e-4 N*m). Balanced, the moving CoM stays put but not over O: the
+    # authors' p_b is 16 mm off in x, so the balanced arm keeps a weight moment about y.
     res = final["results"]
     my = _row(res, "mean |My|")
-    assert my["balanced"] < 0.3 * my["unbalanced"] and my["reduction_pct"] > 70
+    predicted = _predicted_mean_abs_my()
+    assert my["unbalanced"] == pytest.approx(predicted["none"], rel=0.05)
+    assert my["balanced"] == pytest.approx(predicted["theoretical"], rel=0.05)
+    predicted_pct = 100 * (1 - predicted["theoretical"] / predicted["none"])
+    assert my["reduction_pct"] == pytest.approx(predicted_pct, abs=3.0)
+    assert my["rigid_pct"] == pytest.approx(predicted_pct, abs=0.1)
     assert my["reduction_pct"] == pytest.approx(
         100 * (my["unbalanced"] - my["balanced"]) / my["unbalanced"]
     )
     assert _row(res, "mean |tau q21|")["reduction_pct"] > 30
     # The metrics of the sample-by-sample averaged runs against the stored runs' summaries:
-    # the smooth unbalanced gravity moment averages to itself; the small balanced moment is
-    # mostly servo ripple that the real-time repetitions do not repeat in phase, so averaging
-    # can only lower it (mean |avg x| <= avg mean |x|).
+    # the smooth gravity moments average to themselves, and averaging can only lower a mean
+    # absolute value (mean |avg x| <= avg mean |x|).
     per_run = [r["summary"]["moment_mean_abs_N_m"]["My"] for r in stored]
     assert my["unbalanced"] == pytest.approx(np.mean(per_run[:2]), rel=0.05)
     assert my["balanced"] <= 1.02 * np.mean(per_run[2:])
@@ -214,12 +241,25 @@ def test_cancel_stops_the_active_run(
     r = ctl.post("/api/experiments", json=body)
     assert r.status_code == 202, r.text
     exp_id = r.json()["id"]
-    end = time.monotonic() + 30
-    while True:
+    # Cancel while a run is known to be active: pause the run in progress and wait until it is
+    # held (a paused run cannot complete by itself). A run that ends first -- before the pause
+    # reached it (409), or while it decelerated onto its last sample -- is passed over for the
+    # next one.
+    end = time.monotonic() + 90
+    held = False
+    while not held:
+        assert time.monotonic() < end, "no run of the experiment could be paused"
         cur = ctl.get(f"/api/experiments/{exp_id}").json()["current"]
         if cur and cur["run_id"] is not None and cur.get("phase") == "trajectory":
-            break
-        assert time.monotonic() < end
+            paused = ctl.post(f"/api/runs/{cur['run_id']}/pause")
+            assert paused.status_code in (200, 409), paused.text
+            while paused.status_code == 200 and not held:
+                status = ctl.get(f"/api/runs/{cur['run_id']}").json()["status"]
+                held = status == "paused"
+                if status not in ("running", "paused"):
+                    break  # it completed while decelerating
+                assert time.monotonic() < end, status
+                time.sleep(0.05)
         time.sleep(0.05)
     assert ctl.get(f"/api/experiments/{exp_id}/report").status_code == 409
     r = ctl.post(f"/api/experiments/{exp_id}/cancel")

@@ -18,6 +18,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 from websockets.sync.connection import Connection
 
+from backend.routes.ws import LATE_FRACTION
 from backend.schemas import StateMessage
 from tests.backend.conftest import LiveServer, StalledViewer, emulator
 
@@ -188,28 +189,35 @@ def test_a_stalled_client_gets_the_latest_and_slows_nobody(live_server: LiveServ
 def test_streams_halve_their_rate_while_the_loop_is_late(
     server_factory: Callable[..., LiveServer], tmp_path: Path
 ) -> None:
-    # A loop that cannot keep its rate, for sure: 1000 Hz asked of a bus whose every reply the
-    # emulator delays by 2 ms (it manages about 240 Hz).
+    # A loop that cannot keep its rate, for sure and on any machine: the controller runs at a
+    # rate its bus model carries (100 Hz on the authors' 115200 baud bus; a faster request is
+    # lowered to what the bus carries, so asking 1000 Hz no longer makes it late), and the
+    # emulator holds back every reply by 12 ms, longer than the 10 ms period: the loop manages
+    # at most 1000 / 12 = 83 Hz, below 90 % of its target, loaded machine or not.
     link = tmp_path / "slow-bus"
-    with emulator(link, "latency_ms=2"):
+    with emulator(link, "latency_ms=12"):
         srv = server_factory(
             "--driver",
             "dynamixel",
             "--serial-port",
             str(link),
             "--rate",
-            "1000",
+            "100",
             "--bus-watchdog-ms",
             "1000",
         )
         srv.wait_state(lambda s: s["mode"] == "idle" and s["loop"]["cycles"] >= 150)
-        with connect(srv.ws_url + "/ws/state?rate_hz=40") as ws:
-            assert json.loads(ws.recv(timeout=10))["rate_hz"] == 40.0
+        asked = 20.0
+        with connect(srv.ws_url + f"/ws/state?rate_hz={asked:g}") as ws:
+            assert json.loads(ws.recv(timeout=10))["rate_hz"] == asked
             states = _states(_collect(ws, 3.0))
         last = states[-1]
-        loop_hz = last["loop"]["rate_hz"]
-        assert last["mode"] == "idle" and loop_hz < 900.0, last  # running, and late
-        # Half of the 40 Hz asked: 20 Hz, where the loop alone would allow min(40, loop) Hz.
-        unthrottled = min(40.0, loop_hz) * 3.0
-        assert 0.25 * unthrottled < len(states) <= 0.75 * unthrottled, (len(states), loop_hz)
+        loop = last["loop"]
+        assert last["mode"] == "idle" and loop["rate_target_hz"] == 100.0, last  # not lowered
+        assert loop["rate_hz"] < LATE_FRACTION * loop["rate_target_hz"], loop  # late
+        # The halving is seen only where the loop itself would allow more than half the rate.
+        assert loop["rate_hz"] > 0.75 * asked, loop
+        # Half of the 20 Hz asked: 10 Hz, where the loop alone would allow min(20, loop) Hz.
+        unthrottled = min(asked, loop["rate_hz"]) * 3.0
+        assert 0.25 * unthrottled < len(states) <= 0.75 * unthrottled, (len(states), loop)
         srv.stop()

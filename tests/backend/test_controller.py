@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 from backend.controller import Controller, Mode, StateSnapshot
 from forbal_core.drivers.base import Driver, Gains, JointState, goal_within_limits
 from forbal_core.drivers.sim import SimDriver
-from forbal_core.kinematics import fk, reachability
+from forbal_core.kinematics import fk, ik, reachability
 from forbal_core.robot import load_robot
 
 pytestmark = pytest.mark.timeout(120)
@@ -335,12 +335,24 @@ def test_cartesian_jog_forbal5_pitch_yaw_and_y(
     driver.check_goals(ctrl.period_s)
 
 
+# A hang guard, not a timing check: the Forbal-5 simulator (spatial dynamics, 1 ms steps) costs
+# about one CPU-second per simulated second, so on a loaded machine its loop crawls.
+@pytest.mark.timeout(400)
 def test_cartesian_jog_forbal5_pitch_stops_at_the_q3_limit(
     f5: tuple[Controller, RecordingDriver, SimDriver],
 ) -> None:
     ctrl, driver, _ = f5
     robot = ctrl.robot
-    for _ in range(300):  # pitch up at 1 rad/s until q3 = q11 + pitch reaches its limit
+    i3 = robot.joint_names.index("q3")
+    # Which end of q3 a pitch-up jog meets follows from the robot's own convention (the authors'
+    # q3 = -q11 - pitch on Forbal-5): the sign of dq3/dpitch at a fixed position, from IK.
+    pose0 = fk(robot, ctrl.snapshot().q_goal)
+    step = np.zeros_like(pose0)
+    step[3] = 1e-3
+    dq3 = ik(robot, pose0 + step)[i3] - ik(robot, pose0)[i3]
+    assert abs(dq3) > 1e-4
+    end = 1 if dq3 > 0 else 0
+    for _ in range(300):  # pitch up at 1 rad/s until q3 reaches the limit on that side
         ctrl.jog(space="cartesian", axis="pitch", velocity=1.0)
         time.sleep(0.05)
         m = ctrl.snapshot().motion
@@ -348,8 +360,7 @@ def test_cartesian_jog_forbal5_pitch_stops_at_the_q3_limit(
             break
     s = wait_until(ctrl, lambda s: s.mode is Mode.IDLE)
     assert s.motion is not None and s.motion.limited and "q3" in (s.motion.reason or "")
-    i3 = robot.joint_names.index("q3")
-    assert s.q_goal[i3] == pytest.approx(robot.q_limits_rad[i3, 1], abs=1e-4)
+    assert s.q_goal[i3] == pytest.approx(robot.q_limits_rad[i3, end], abs=1e-4)
     goals = np.array(driver.goals())
     assert bool(np.all(reachability(robot, fk(robot, goals)).ok))
     driver.check_goals(ctrl.period_s)
