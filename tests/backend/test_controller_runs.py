@@ -88,8 +88,18 @@ def test_run_with_repetitions_completes_and_records_at_the_loop_rate(setup: Setu
     assert timing["lateness_max_s"] == pytest.approx(float(np.max(data["lateness"])))
     goals = data.joints("q_goal")
     assert goals is not None
-    q_plan = np.concatenate([q_ref, q_ref[1:]])  # the goal of every slot, sample by sample
-    np.testing.assert_allclose(goals, q_plan[slots], atol=1e-12)
+    plan = np.concatenate([q_ref, q_ref[1:]])[slots]  # the plan's goal of every recorded slot
+    # Each goal is the plan's sample of its slot, except after skipped slots: there the limiter
+    # takes the goal toward the plan by one period's velocity step instead of jumping
+    # (ControllerCycle._write), so such a goal is exactly that step from the cycle before.
+    off = np.flatnonzero(np.max(np.abs(goals - plan), axis=1) > 1e-12)
+    step_max = ctrl.robot.velocity_limit_rad_s * ctrl.period_s
+    for k in off[off > 0]:
+        ahead = plan[k] - goals[k - 1]
+        np.testing.assert_allclose(
+            goals[k] - goals[k - 1], ahead * step_max / np.max(np.abs(ahead)), atol=1e-12
+        )
+    assert off.size == 0 or np.any(np.diff(slots) > 1), "off the plan with no slot skipped"
     q = data.joints("q")
     assert q is not None and np.max(np.abs(q - goals)) < 0.05  # the sim arm tracked it
     tau_model = data.joints("tau_model")
