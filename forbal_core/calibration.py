@@ -225,12 +225,12 @@ SensorZeroPose = Literal["nominal", "start"]
 
 def nominal_pose(robot: Robot) -> Array:
     """The paper's default configuration q11 = q21 = 45 deg; Forbal-5 also q0 = q4 = 0 and
-    q3 = q11 (implement level, pitch 0). ``(n,)`` rad."""
+    q3 = -q11 (implement level: pitch 0 under the built arm's q3 = -q11 - pitch). ``(n,)`` rad."""
     q = np.zeros(robot.n_joints)
     names = robot.joint_names
     q[names.index("q11")] = q[names.index("q21")] = np.pi / 4
     if "q3" in names:
-        q[names.index("q3")] = q[names.index("q11")]
+        q[names.index("q3")] = -q[names.index("q11")]
     return q
 
 

@@ -46,6 +46,7 @@ from forbal_core.experiments_sim import (
     sensor_filter,
     sensor_wrench,
 )
+from forbal_core.kinematics import fk
 from forbal_core.paper_results import CLAIMS, claims_for, compare
 from forbal_core.paper_trajectories import load_paper_trajectory
 from forbal_core.programs import validate_program
@@ -296,6 +297,15 @@ def test_calibration_overrides_are_validated() -> None:
         get_calibration("prototype", {"control_rate_hz": -1})
     with pytest.raises(RobotConfigError):
         get_calibration("nonsense")
+
+
+def test_nominal_pose_of_forbal5_holds_the_implement_level() -> None:
+    robot = load_robot("forbal5")
+    q = nominal_pose(robot)
+    names = robot.joint_names
+    assert q[names.index("q11")] == q[names.index("q21")] == pytest.approx(np.pi / 4)
+    pose = fk(robot, q)  # (x, y, z, pitch, yaw)
+    assert pose[3] == pytest.approx(0.0, abs=1e-12) and pose[4] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_sensor_offset_keeps_the_weight_and_zeroes_the_rest() -> None:
