@@ -158,29 +158,27 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _terminate)
     signal.signal(signal.SIGINT, _terminate)  # even if started with SIGINT ignored (&)
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # the bus thread gets the GIL promptly
-    emu.start()
     ft: FtEmulator | None = None
-    if args.ft_link:
-        # the sensor reads the very arm the servos move: its state and its counter masses
-        load = arm_load(emu.joint_state, dynamics_model(robot, args.counter_masses))
-        try:
-            ft = ft_emulator(args, prefix="ft-", link=args.ft_link, load=load).start()
-        except BaseException:
-            emu.stop()
-            raise
-        print(f"forbal emulate: F/T sensor {describe(ft)}", flush=True)
-    ids = ", ".join(f"{j}={robot.servo(j).id}" for j in robot.joint_names)
-    print(
-        f"forbal emulate: {robot.name} servos ({ids}) on {emu.port_path} -> "
-        f"{emu.slave_path}, {baud} baud"
-        + (", wire timing" if args.wire_timing else "")
-        + (", polling" if args.poll else "")
-        + (f", faults {args.faults!r}" if args.faults else ""),
-        flush=True,
-    )
-    last = time.monotonic()
-    seen = ft_seen = 0
+    # Start-up is inside the try: a SIGTERM as soon as the link appears (a script waiting for
+    # it) still stops the emulator and exits cleanly, instead of escaping as an interrupt.
     try:
+        emu.start()
+        if args.ft_link:
+            # the sensor reads the very arm the servos move: its state and its counter masses
+            load = arm_load(emu.joint_state, dynamics_model(robot, args.counter_masses))
+            ft = ft_emulator(args, prefix="ft-", link=args.ft_link, load=load).start()
+            print(f"forbal emulate: F/T sensor {describe(ft)}", flush=True)
+        ids = ", ".join(f"{j}={robot.servo(j).id}" for j in robot.joint_names)
+        print(
+            f"forbal emulate: {robot.name} servos ({ids}) on {emu.port_path} -> "
+            f"{emu.slave_path}, {baud} baud"
+            + (", wire timing" if args.wire_timing else "")
+            + (", polling" if args.poll else "")
+            + (f", faults {args.faults!r}" if args.faults else ""),
+            flush=True,
+        )
+        last = time.monotonic()
+        seen = ft_seen = 0
         while emu.running and (ft is None or ft.running):
             time.sleep(0.1)
             if ft is not None:

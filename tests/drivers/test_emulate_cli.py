@@ -4,6 +4,7 @@ options, through a real subprocess."""
 from __future__ import annotations
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -127,25 +128,53 @@ def test_bad_baud_fails_at_once_naming_the_rates(tmp_path: Path) -> None:
     assert "allowed: " + ", ".join(str(b) for b in EMULATED_BAUDS) in line
 
 
-def test_valid_options_pass_the_checks_and_the_bus_starts(tmp_path: Path) -> None:
-    link = tmp_path / "bus"
+def _start(link: Path, *args: str) -> subprocess.Popen[str]:
+    """``forbal emulate --link LINK ARGS`` in the background, its link awaited (60 s)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "forbal_core.cli", "emulate", "--link", str(link),
-         "--counter-masses", "none", "--baud", "4500000",
-         "--faults", "seed=7,latency_ms=2:1,hwerror=1:overload+0x04@600"],
+        [sys.executable, "-m", "forbal_core.cli", "emulate", "--link", str(link), *args],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-    )  # fmt: skip
+    )
     assert proc.stderr is not None
+    deadline = time.monotonic() + 60.0
+    while not link.is_symlink() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if not link.is_symlink():
+        proc.kill()
+        _, err = proc.communicate(timeout=20)
+        pytest.fail(f"no link; stderr: {err}")
+    return proc
+
+
+def _terminate(proc: subprocess.Popen[str]) -> tuple[str, str]:
+    proc.send_signal(signal.SIGTERM)
+    return proc.communicate(timeout=20)
+
+
+def test_valid_options_pass_the_checks_and_the_bus_starts(tmp_path: Path) -> None:
+    link = tmp_path / "bus"
+    proc = _start(link, "--counter-masses", "none", "--baud", "4500000",
+                  "--faults", "seed=7,latency_ms=2:1,hwerror=1:overload+0x04@600")  # fmt: skip
     try:
-        deadline = time.monotonic() + 60.0
-        while not link.is_symlink() and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert link.is_symlink(), proc.stderr.read() if proc.poll() is not None else "no link"
+        assert proc.stdout is not None
+        ready, _, _ = select.select([proc.stdout], [], [], 60.0)  # the banner follows the link
+        assert ready, "no banner"
+        banner = proc.stdout.readline()
     finally:
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
+        out, err = _terminate(proc)
     assert proc.returncode == 0, err
-    assert "4500000 baud" in out and "port closed" in out
+    assert "4500000 baud" in banner and "port closed" in out
+    assert not link.is_symlink()
+
+
+def test_sigterm_while_starting_stops_the_bus_cleanly(tmp_path: Path) -> None:
+    # SIGTERM the moment the link appears, as a script waiting for it would: the emulator may
+    # still be starting, and must still stop, remove its link and exit 0 (not 130).
+    link = tmp_path / "bus"
+    proc = _start(link, "--counter-masses", "none")
+    out, err = _terminate(proc)
+    assert proc.returncode == 0, err
+    assert "port closed" in out
+    assert not link.is_symlink()
