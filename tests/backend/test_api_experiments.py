@@ -362,10 +362,14 @@ def test_on_hardware_it_waits_for_the_counter_masses(
         exp_id = r.json()["id"]
         for label, grams in (("none", 0.0), ("theoretical", 442.5)):
             end = time.monotonic() + 30
-            while (e := ctl.get(f"/api/experiments/{exp_id}").json())["status"] != "waiting":
-                assert time.monotonic() < end and e["status"] == "running", e
+            # Until it waits for this configuration (the previous one's "continue" is taken up
+            # by the experiment's own thread, so it may still show that wait for a moment).
+            while not (
+                (e := ctl.get(f"/api/experiments/{exp_id}").json())["status"] == "waiting"
+                and e["waiting"]["configuration"] == label
+            ):
+                assert time.monotonic() < end and e["status"] in ("running", "waiting"), e
                 time.sleep(0.05)
-            assert e["waiting"]["configuration"] == label
             assert sum(e["waiting"]["counter_masses_g"].values()) == pytest.approx(grams, abs=0.1)
             assert f"/api/experiments/{exp_id}/continue" in e["waiting"]["message"]
             done = e["progress"]["done"]

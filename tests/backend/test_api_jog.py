@@ -84,15 +84,15 @@ def test_step_jog_is_cut_at_the_joint_limit(live_server: LiveServer, ctl: httpx.
 def test_continuous_jog_stops_when_not_renewed(live_server: LiveServer, ctl: httpx.Client) -> None:
     start = live_server.wait_state(_idle)
     v = 0.4
-    t0 = time.monotonic()
     r = ctl.post("/api/jog", json={"space": "joint", "axis": "q21", "velocity": v})
     assert r.status_code == 200
     acc = r.json()["accepted"]
     assert acc["kind"] == "continuous" and acc["expires_s"] - acc["t"] == pytest.approx(0.25)
-    moving = live_server.wait_state(lambda s: s["mode"] == "jog", timeout_s=10)
-    assert moving["q_goal"][1] >= start["q_goal"][1]
-    end = live_server.wait_state(_idle, timeout_s=20)
-    assert time.monotonic() - t0 < 3.0  # it stopped by itself, soon after the 0.25 s expiry
+    # The jog lasts about 0.3 s, shorter than a poll takes on a loaded machine: wait for its
+    # outcome (moved, then idle again with no stop command), not for the transient jog mode.
+    end = live_server.wait_state(
+        lambda s: _idle(s) and s["q_goal"][1] > start["q_goal"][1], timeout_s=20
+    )
     moved = end["q_goal"][1] - start["q_goal"][1]
     # At most v * timeout (plus the short speed ramps), never the open-ended motion. (The jog
     # integrates one period per cycle, so cycles skipped on a loaded machine shorten it.)

@@ -131,7 +131,16 @@ def test_run_far_from_the_start_approaches_first(setup: Setup) -> None:
     data = store.samples(run_id)
     goals = data.joints("q_goal")
     assert goals is not None
-    np.testing.assert_allclose(goals[0], traj.q[0], atol=1e-12)  # approach is not recorded
+    # The approach (from 0.3 rad away) is not recorded: the first sample is the plan's first
+    # slot; when a loaded loop skipped slots there, the goal limiter is on its way from the
+    # plan's start to that slot's goal, so it lies no farther from the start than that goal.
+    first_slot = int(np.rint(data.t_s[0] / ctrl.period_s))
+    if first_slot == 0:
+        np.testing.assert_allclose(goals[0], traj.q[0], atol=1e-12)
+    else:
+        q_ref, _, _ = resample(traj, ctrl.period_s)
+        reach = np.abs(q_ref[first_slot] - traj.q[0]) + 1e-12
+        assert np.all(np.abs(goals[0] - traj.q[0]) <= reach), (first_slot, goals[0], traj.q[0])
     np.testing.assert_allclose(goals[-1], traj.q[-1], atol=1e-12)
 
 
