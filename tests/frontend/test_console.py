@@ -14,6 +14,9 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
+from forbal_core.robot import load_robot
+from forbal_core.workspace import workspace_outline
+from frontend.waypoints import inside_polygon, nearest_on_polygon
 from tests.frontend.conftest import (
     Stack,
     choose,
@@ -158,14 +161,18 @@ def test_click_in_the_arm_plane_adds_a_waypoint(stack: Stack, operator: Any) -> 
     click(page, "New program")
     tab(page, "Teach")
     wait_text(page, "0 waypoints, unsaved")
-    page.get_by_text("Gizmo and clicks", exact=True).first.click()  # a folder, closed at first
     page.get_by_label("Clicking the arm plane adds a waypoint", exact=True).check()
     # The camera looks at (0.16, 0, 0.27) m, so the middle of the view is near that point of the
-    # plane y = 0 (the docked panels shift the view's centre a little).
+    # plane y = 0 (the docked panels shift the view's centre a little). On the authors' Forbal-2
+    # that point is outside the workspace, so the waypoint lands on the nearest reachable point.
     box = page.locator("canvas").first.bounding_box()
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     wait_text(page, "1 waypoints, unsaved")
     row = page.get_by_role("row").filter(has_text="✓").first.inner_text().split()
     assert row[0] == "0", row
-    assert abs(float(row[2]) - 160.0) < 30.0 and abs(float(row[3]) - 270.0) < 30.0, row
+    outline = workspace_outline(load_robot("forbal2"), max_step_rad=0.01)
+    aim = np.array([0.16, 0.27])
+    expected = aim if inside_polygon(outline, aim) else nearest_on_polygon(outline, aim)
+    got = np.array([float(row[2]), float(row[3])]) / 1000.0
+    assert np.max(np.abs(got - expected)) < 0.03, (row, expected)
     page.get_by_label("Clicking the arm plane adds a waypoint", exact=True).uncheck()
