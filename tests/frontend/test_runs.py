@@ -41,13 +41,17 @@ def test_start_runs_to_completion_and_results_appear(
     page = operator
     open_short_program(page, tmp_path, "short")
     start(page, "theoretical")
+    # The summary follows the status by a moment: the web process computes it (docs/api.md).
     wait_until(
-        lambda: bool(stack.api.runs()) and last_run(stack)["status"] == "completed",
+        lambda: (
+            bool(stack.api.runs())
+            and last_run(stack)["status"] == "completed"
+            and last_run(stack)["summary"] is not None
+        ),
         60.0,
-        "the run to complete",
+        "the run to complete and be summarised",
     )
     balanced = last_run(stack)
-    assert balanced["summary"] is not None
     assert balanced["n_samples"] + balanced["summary"]["timing"]["missed_cycles"] > 100
     tab(page, "Results")
     wait_text(page, f"Run #{balanced['id']}")
@@ -55,7 +59,11 @@ def test_start_runs_to_completion_and_results_appear(
     # An unbalanced run of the same program, then the comparison with percent reductions.
     start(page, "none")
     wait_until(
-        lambda: last_run(stack)["id"] > balanced["id"] and last_run(stack)["status"] == "completed",
+        lambda: (
+            last_run(stack)["id"] > balanced["id"]
+            and last_run(stack)["status"] == "completed"
+            and last_run(stack)["summary"] is not None
+        ),
         60.0,
         "the second run",
     )
