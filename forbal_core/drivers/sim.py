@@ -51,6 +51,12 @@ Array = NDArray[np.float64]
 SIM_VOLTAGE_V = 12.0
 SIM_TEMPERATURE_C = 35.0
 
+#: Real-time mode: the most simulated time one call catches up, s. A few control periods: a
+#: catch-up costs CPU in proportion (about 0.5 s per simulated s in motion), so a long one makes
+#: the next cycle late too, and on a loaded machine the loop spiralled down to a few hertz
+#: (0.25 s recorded 38 of 301 slots of a run). Beyond it the simulated clock slips instead.
+DEFAULT_MAX_CATCHUP_S = 0.03
+
 
 class SimDriver(Driver):
     """The simulated arm as a :class:`~forbal_core.drivers.base.Driver`.
@@ -75,7 +81,7 @@ class SimDriver(Driver):
         realtime: bool = True,
         q0_rad: ArrayLike | None = None,
         step_s: float = 0.001,
-        max_catchup_s: float = 0.25,
+        max_catchup_s: float = DEFAULT_MAX_CATCHUP_S,
         clock: Callable[[], float] = time.monotonic,
         physics: ArmPhysics | None = None,
         **physics_options: object,
@@ -94,6 +100,7 @@ class SimDriver(Driver):
         self._connected = False
         self._lock = threading.RLock()
         self._wall0 = 0.0  # wall time of physics t = 0
+        self.slipped_s = 0.0  # wall time the simulation skipped (see DEFAULT_MAX_CATCHUP_S)
         n = robot.n_joints
         self._servos = [robot.servo(j) for j in robot.joint_names]
         self._motors = [robot.motors[s.model] for s in self._servos]
@@ -133,6 +140,7 @@ class SimDriver(Driver):
         lag = (self._clock() - self._wall0) - self.physics.t_s
         if lag > self.max_catchup_s:
             self._wall0 += lag - self.max_catchup_s  # skip, do not stall the caller
+            self.slipped_s += lag - self.max_catchup_s
             lag = self.max_catchup_s
         if lag > 0.0:
             self.physics.step(lag)

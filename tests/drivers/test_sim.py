@@ -15,7 +15,12 @@ from forbal_core.drivers.base import (
     ServoHardwareError,
     goal_within_limits,
 )
-from forbal_core.drivers.sim import SIM_TEMPERATURE_C, SIM_VOLTAGE_V, SimDriver
+from forbal_core.drivers.sim import (
+    DEFAULT_MAX_CATCHUP_S,
+    SIM_TEMPERATURE_C,
+    SIM_VOLTAGE_V,
+    SimDriver,
+)
 from forbal_core.dynamics import dynamics_model
 from forbal_core.errors import DriverError
 from forbal_core.kinematics import fk
@@ -211,9 +216,22 @@ def test_realtime_mode_follows_the_clock_with_bounded_catch_up(forbal2: Robot) -
         now[0] += 10.0  # the caller was away: the simulation skips instead of stalling
         d.read_state()
         assert d.sim_time_s == pytest.approx(0.25, abs=1e-9)
+        assert d.slipped_s == pytest.approx(10.0 - 0.2, abs=1e-9)
         with pytest.raises(DriverError):
             d.advance(1.0)
     assert not d.connected
+
+
+def test_realtime_catch_up_is_a_few_control_periods_by_default(forbal2: Robot) -> None:
+    # A long catch-up would make the next cycle late too (the loop spirals down on a loaded
+    # machine); by default one call simulates at most DEFAULT_MAX_CATCHUP_S, the rest slips.
+    now = [0.0]
+    with SimDriver(forbal2, clock=lambda: now[0]) as d:
+        now[0] += 1.0
+        d.read_state()
+        assert d.sim_time_s == pytest.approx(DEFAULT_MAX_CATCHUP_S, abs=1e-9)
+        assert d.slipped_s == pytest.approx(1.0 - DEFAULT_MAX_CATCHUP_S, abs=1e-9)
+        assert DEFAULT_MAX_CATCHUP_S <= 0.05
 
 
 def test_make_driver_builds_the_simulator(forbal2: Robot) -> None:
