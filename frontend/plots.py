@@ -33,6 +33,12 @@ WINDOW_S = 10.0
 PLOT_POINTS = 150
 #: Joint colours (measured solid, model dashed in the same colour).
 JOINT_COLORS = ("#3478c8", "#e8842a", "#2ca02c", "#9467bd", "#d62728")
+#: Values (N*m, N) within this of the window's first row count as unchanged (a picture of
+#: charts some hundred pixels high cannot show less).
+STILL_TOLERANCE = 1e-6
+#: A window whose first sample is within this of its start is full, s (the subsampling moves
+#: that sample by up to ``WINDOW_S / PLOT_POINTS``).
+STILL_FULL_S = 0.2
 AXIS_COLORS = ("#d62728", "#2ca02c", "#1f77b4")
 WRENCH_FORCES = ("Fx", "Fy", "Fz")
 WRENCH_MOMENTS = ("Mx", "My", "Mz")
@@ -163,6 +169,29 @@ def torque_series(joint_names: Sequence[str]) -> list[uplot.Series]:
     return out
 
 
+def still_picture(rows: Array) -> tuple[float, ...] | None:
+    """What the charts show when every series is constant over the window: where the lines
+    start (to 0.1 s; the axis start once the window is full) and the values; None while
+    anything changes.
+
+    At rest the charts are flat lines on a fixed time axis: sending them again draws the same
+    picture, yet each update costs the browser three chart redraws. A software-WebGL page on a
+    modest machine then has no time left for its frames and the operator's clicks.
+
+    Args:
+        rows: ``(m, 1 + k)`` from :meth:`LiveBuffer.window` (time column first, s).
+    """
+    vals = rows[:, 1:]
+    first = vals[0]
+    nan = np.isnan(vals)
+    if not np.all((nan == nan[0]) & (nan | (np.abs(vals - first) <= STILL_TOLERANCE))):
+        return None
+    # The first sample kept moves within a few samples of the window's start as it scrolls.
+    t0 = float(rows[0, 0])
+    start = -WINDOW_S if t0 <= -WINDOW_S + STILL_FULL_S else round(t0, 1)
+    return (start, *np.nan_to_num(first, nan=np.inf).round(6).tolist())
+
+
 class LivePlots:
     """The three live charts of one browser tab.
 
@@ -199,11 +228,17 @@ class LivePlots:
             "force (N)",
         )
         self.updates = 0
+        self._still: tuple[float, ...] | None = None
 
     def push(self, rows: Array) -> None:
-        """Show ``rows`` from :meth:`LiveBuffer.window` (at least 2 rows)."""
+        """Show ``rows`` from :meth:`LiveBuffer.window` (at least 2 rows); nothing is sent
+        while the charts would look the same (see :func:`still_picture`)."""
         if rows.shape[0] < 2:
             return
+        still = still_picture(rows)
+        if still is not None and still == self._still:
+            return
+        self._still = still
         n = self.n
         cols = [np.ascontiguousarray(rows[:, k]) for k in range(rows.shape[1])]
         t = cols[0]

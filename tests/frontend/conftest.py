@@ -43,8 +43,11 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-#: Generous waits: the machine is shared and Chromium renders WebGL in software.
-TIMEOUT_MS = 30_000
+#: Waits for the page: generous (the machine is shared and Chromium renders WebGL in software)
+#: yet short enough that a failing test fails within a minute, not five.
+TIMEOUT_MS = 60_000
+#: The failure screenshot must not outlast the test itself (a page that draws no frames).
+SCREENSHOT_TIMEOUT_MS = 20_000
 
 
 def free_port() -> int:
@@ -148,7 +151,11 @@ def _screenshot_on_failure(request: Any) -> Iterator[None]:
     out.mkdir(exist_ok=True)
     for i, page in enumerate(ctx.pages):
         path = out / f"{request.node.name}-{i}.png"
-        page.screenshot(path=str(path))
+        try:
+            page.screenshot(path=str(path), timeout=SCREENSHOT_TIMEOUT_MS)
+        except Exception as exc:  # the test's own failure is what counts
+            print(f"no screenshot of tab {i}: {exc}")
+            continue
         print(f"screenshot: {path}")
 
 
