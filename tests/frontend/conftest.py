@@ -152,6 +152,7 @@ def _screenshot_on_failure(request: Any) -> Iterator[None]:
     for i, page in enumerate(ctx.pages):
         path = out / f"{request.node.name}-{i}.png"
         try:
+            front(page)
             page.screenshot(path=str(path), timeout=SCREENSHOT_TIMEOUT_MS)
         except Exception as exc:  # the test's own failure is what counts
             print(f"no screenshot of tab {i}: {exc}")
@@ -223,14 +224,24 @@ def operator(operator_tab: Any) -> Any:
 
 
 # ------------------------------------------------------------------------------- helpers
+def front(page: Any) -> None:
+    """Look at this tab, as an operator does before clicking in it. Headless Chromium gives
+    the tabs behind the front one of a window about one frame per second once a WebGL page is
+    in front, and Playwright's clicks wait for frames (element stable): acting on a tab behind
+    took minutes."""
+    page.bring_to_front()
+
+
 def click(page: Any, name: str) -> None:
     """Click the button with this exact accessible name."""
+    front(page)
     page.get_by_role("button", name=name, exact=True).click()
 
 
 def tab(page: Any, name: str) -> None:
     """Open one tab of the control panel."""
-    page.get_by_role("tab", name=name).click()
+    front(page)
+    page.get_by_role("tab", name=name, exact=True).click()
 
 
 def wait_text(page: Any, text: str, timeout_ms: int = TIMEOUT_MS) -> None:
@@ -257,8 +268,26 @@ def take_control(page: Any) -> None:
     wait_text(page, "control: this tab")
 
 
+#: The 3D view's canvas is the largest one drawn into outside the charts (another canvas of
+#: no pixels lies over it).
+_VIEW_JS = """() => {
+  let best = null, area = 0;
+  for (const cv of document.querySelectorAll("canvas")) {
+    if (cv.closest(".uplot")) continue;
+    if (cv.width * cv.height > area) { best = cv; area = cv.width * cv.height; }
+  }
+  return best;
+}"""
+
+
+def view_canvas(page: Any) -> Any:
+    """The 3D view's canvas element (an element handle)."""
+    return page.evaluate_handle(_VIEW_JS).as_element()
+
+
 def choose(page: Any, label: str, option: str | None = None, *, index: int | None = None) -> None:
     """Pick an option of a viser dropdown (a Mantine Select) by its text or position."""
+    front(page)
     page.get_by_label(label, exact=True).click()
     options = page.get_by_role("option")
     if option is not None:

@@ -22,6 +22,7 @@ from tests.frontend.conftest import (
     choose,
     click,
     tab,
+    view_canvas,
     wait_text,
     wait_until,
 )
@@ -32,7 +33,7 @@ BAD_CSV = "t_s,x_mm,z_mm\n0,240,240\n1,abc,300\n2,360,260\n"
 
 def canvas(page: Any) -> np.ndarray:
     """The 3D view's pixels ``(h, w, 3)``."""
-    png = page.locator("canvas").first.screenshot()
+    png = view_canvas(page).screenshot()
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
 
 
@@ -165,7 +166,7 @@ def test_click_in_the_arm_plane_adds_a_waypoint(stack: Stack, operator: Any) -> 
     # The camera looks at (0.16, 0, 0.27) m, so the middle of the view is near that point of the
     # plane y = 0 (the docked panels shift the view's centre a little). On the authors' Forbal-2
     # that point is outside the workspace, so the waypoint lands on the nearest reachable point.
-    box = page.locator("canvas").first.bounding_box()
+    box = view_canvas(page).bounding_box()
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     wait_text(page, "1 waypoints, unsaved")
     row = page.get_by_role("row").filter(has_text="✓").first.inner_text().split()
