@@ -14,7 +14,7 @@ from forbal_core.robot import load_robot
 from frontend.draft import ProgramDraft
 from frontend.panels import md_table
 from frontend.panels.results import parse_samples_csv
-from frontend.plots import LiveBuffer
+from frontend.plots import WINDOW_S, LiveBuffer, still_picture
 
 
 def draft_of(n: int = 4) -> ProgramDraft:
@@ -90,6 +90,26 @@ def test_live_buffer_keeps_the_last_window_in_order() -> None:
     assert np.array_equal(rows[:, 9], rows[:, 1])  # My column
     buf.append({"seq": 3, "t": 0.0})  # the backend restarted: the buffer starts over
     assert buf.window().shape[0] == 1
+
+
+def test_still_picture_names_flat_charts_and_nothing_else() -> None:
+    """At rest the charts are not resent: equal pictures for a full window of flat lines, a
+    different one when a value or the line's start changes, none while anything moves."""
+    t = np.linspace(-WINDOW_S, 0.0, 150)
+
+    def rows(values: list[float], times: np.ndarray = t) -> np.ndarray:
+        return np.column_stack([times, *[np.full(times.shape, v) for v in values]])
+
+    flat = still_picture(rows([0.1, np.nan, 2.0]))
+    assert flat is not None
+    assert still_picture(rows([0.1, np.nan, 2.0], t + 0.05)) == flat  # the window scrolled
+    assert still_picture(rows([0.1, np.nan, 2.1])) != flat  # a new value
+    assert still_picture(rows([0.1, 0.0, 2.0])) != flat  # a model value appeared
+    young = t[t > -3.0]  # the stream began 3 s ago: the lines start mid-chart
+    assert still_picture(rows([0.1, np.nan, 2.0], young)) != flat
+    moving = rows([0.1, np.nan, 2.0])
+    moving[-1, 1] += 1e-3
+    assert still_picture(moving) is None
 
 
 def test_samples_csv_and_markdown_tables() -> None:
