@@ -59,6 +59,9 @@ def test_run_with_repetitions_completes_and_records_at_the_loop_rate(setup: Setu
     ctrl, driver, store, recorder = setup
     traj = _trajectory(ctrl, dt_s=0.02)  # coarser than the loop: resampled to 10 ms
     run_id = _new_run(store)
+    sim = driver.inner
+    assert isinstance(sim, SimDriver)
+    slipped0_s = sim.slipped_s
     ctrl.start_run(run_id, traj, repetitions=2)
     s = wait_until(ctrl, lambda s: s.run is not None and s.run.phase != "approach", 20.0)
     assert s.mode is Mode.RUN and s.run is not None and s.run.repetitions == 2
@@ -101,7 +104,11 @@ def test_run_with_repetitions_completes_and_records_at_the_loop_rate(setup: Setu
         )
     assert off.size == 0 or np.any(np.diff(slots) > 1), "off the plan with no slot skipped"
     q = data.joints("q")
-    assert q is not None and np.max(np.abs(q - goals)) < 0.05  # the sim arm tracked it
+    # The sim arm tracked it. A starved loop lets the simulated clock slip (SimDriver bounds its
+    # catch-up), and the arm then lags by what the goal moved meanwhile: that is allowed for.
+    slipped_s = sim.slipped_s - slipped0_s
+    goal_speed_rad_s = np.max(np.abs(np.diff(q_ref, axis=0))) / ctrl.period_s
+    assert q is not None and np.max(np.abs(q - goals)) < 0.05 + goal_speed_rad_s * slipped_s
     tau_model = data.joints("tau_model")
     assert tau_model is not None and np.all(np.isfinite(tau_model))
     assert np.all(data["Fz"] < -5.0)

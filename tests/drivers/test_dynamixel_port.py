@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import select
 import time
 import tty
 from collections.abc import Iterator
@@ -13,6 +14,17 @@ from forbal_core.drivers.dynamixel_port import TimedPortHandler
 
 BAUD = 1_000_000
 BYTE_S = 10 / BAUD
+
+
+def _read_exactly(fd: int, n: int, timeout_s: float = 5.0) -> bytes:
+    """``n`` bytes from ``fd`` (a pty hands written bytes to its reader in pieces, later on a
+    loaded machine)."""
+    out = b""
+    deadline = time.monotonic() + timeout_s
+    while len(out) < n and time.monotonic() < deadline:
+        if select.select([fd], [], [], 0.1)[0]:
+            out += os.read(fd, n - len(out))
+    return out
 
 
 @pytest.fixture
@@ -42,7 +54,7 @@ def test_a_reply_is_expected_after_the_bytes_queued_before_it(
     due = port._expect_at
     # the reply cannot be complete before write + request + reply have crossed the wire
     assert t0 + (39 + 19 + 78) * BYTE_S <= due <= t1 + (39 + 19 + 78) * BYTE_S
-    assert os.read(master, 100) == bytes(58)  # what the bus saw
+    assert _read_exactly(master, 58) == bytes(58)  # what the bus saw
 
 
 def test_bytes_arriving_early_are_read_at_once_and_free_the_bus(
