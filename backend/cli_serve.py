@@ -120,6 +120,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "believed (repeatable; default none: proxy headers are ignored)",
     )
     parser.add_argument(
+        "--ft-port",
+        default=None,
+        metavar="DEV",
+        help="base force/torque sensor: a serial device (or forbal emulate-ft's link), sim, off "
+        "or auto (default: simulated with --driver sim, none with dynamixel)",
+    )
+    parser.add_argument("--ft-baud", type=int, default=None, help="F/T line rate (default 115200)")
+    parser.add_argument("--ft-model", default=None, help="RFT model for the dividers")
+    parser.add_argument(
+        "--ft-rate", dest="ft_rate_hz", type=float, default=None, help="F/T output rate to set, Hz"
+    )
+    parser.add_argument(
+        "--ft-cutoff",
+        dest="ft_cutoff_hz",
+        type=float,
+        default=None,
+        help="low-pass of the measured wrench, Hz (default 50, 0 = off)",
+    )
+    parser.add_argument(
         "--log-level",
         default="info",
         choices=("critical", "error", "warning", "info", "debug"),
@@ -163,6 +182,11 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         "allowed_hosts",
         "allowed_origins",
         "trusted_proxies",
+        "ft_port",
+        "ft_baud",
+        "ft_model",
+        "ft_rate_hz",
+        "ft_cutoff_hz",
     )
     return Settings.load(**{n: getattr(args, n, None) for n in names})
 

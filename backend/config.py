@@ -25,6 +25,13 @@ allowed_hosts              FORBAL_ALLOWED_HOSTS        none (loopback names, the
                                                        this machine's name are always allowed)
 allowed_origins            FORBAL_ALLOWED_ORIGINS      none (same-origin requests only)
 trusted_proxies            FORBAL_TRUSTED_PROXIES      none (proxy headers are ignored)
+ft_port                    FORBAL_FT_PORT              ``auto``: the simulated sensor with the
+                                                       ``sim`` driver, none with ``dynamixel``;
+                                                       ``sim``, ``off`` or a serial device
+ft_baud                    FORBAL_FT_BAUD              115200 (the RFT's factory rate)
+ft_model                   FORBAL_FT_MODEL             none (the model the sensor names)
+ft_rate_hz                 FORBAL_FT_RATE_HZ           none (the sensor's stored rate)
+ft_cutoff_hz               FORBAL_FT_CUTOFF_HZ         50 (software low-pass; 0 = off)
 =========================  ==========================  ==========================================
 
 List settings take comma-separated values in the environment (``FORBAL_ALLOWED_HOSTS=a,b``).
@@ -52,8 +59,14 @@ from pydantic import (
     model_validator,
 )
 
+from forbal_core.drivers.ft.tables import MAX_RATE_BY_BAUD, MODELS, RATE_BY_INDEX
 from forbal_core.errors import ForbalError
 from forbal_core.programs_io import MAX_FILE_BYTES
+
+#: What the F/T settings accept (the RFT protocol's values).
+FT_BAUDS = tuple(sorted(MAX_RATE_BY_BAUD))
+FT_MODELS = tuple(MODELS)
+FT_RATES = tuple(sorted(set(RATE_BY_INDEX.values())))
 
 #: Shortest operator token accepted, characters.
 MIN_TOKEN_LEN = 8
@@ -79,6 +92,11 @@ ENV_VARS: dict[str, str] = {
     "FORBAL_ALLOWED_HOSTS": "allowed_hosts",
     "FORBAL_ALLOWED_ORIGINS": "allowed_origins",
     "FORBAL_TRUSTED_PROXIES": "trusted_proxies",
+    "FORBAL_FT_PORT": "ft_port",
+    "FORBAL_FT_BAUD": "ft_baud",
+    "FORBAL_FT_MODEL": "ft_model",
+    "FORBAL_FT_RATE_HZ": "ft_rate_hz",
+    "FORBAL_FT_CUTOFF_HZ": "ft_cutoff_hz",
 }
 
 #: A host name or a ``*.domain`` pattern (letters, digits, ``-``, ``_``; no port).
@@ -145,6 +163,12 @@ class Settings(BaseModel):
         trusted_proxies: Addresses or networks of reverse proxies whose ``X-Forwarded-For`` /
             ``X-Forwarded-Proto`` headers are believed; empty (default): they are ignored and
             the client address is the TCP peer's.
+        ft_port: The base force/torque sensor: ``auto`` (simulated with the ``sim`` driver,
+            none with ``dynamixel``), ``sim``, ``off`` or its serial device (docs/ft-sensor.md).
+        ft_baud: The sensor's line rate, bit/s.
+        ft_model: RFT model whose dividers decode the values (None: the name it reports).
+        ft_rate_hz: Output rate to set at start (None: keep the sensor's stored rate).
+        ft_cutoff_hz: First-order low-pass of the measured wrench, Hz (0: unfiltered).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -168,6 +192,11 @@ class Settings(BaseModel):
     allowed_hosts: tuple[str, ...] = ()
     allowed_origins: tuple[str, ...] = ()
     trusted_proxies: tuple[str, ...] = ()
+    ft_port: str = "auto"
+    ft_baud: int = Field(default=115_200, gt=0)
+    ft_model: str | None = None
+    ft_rate_hz: float | None = Field(default=None, gt=0.0, le=1000.0)
+    ft_cutoff_hz: float = Field(default=50.0, ge=0.0, le=1000.0)
 
     @field_validator("allowed_hosts")
     @classmethod
@@ -210,6 +239,12 @@ class Settings(BaseModel):
     def _check(self) -> Settings:
         if self.token is not None and len(self.token) < MIN_TOKEN_LEN:
             raise ValueError(f"token: at least {MIN_TOKEN_LEN} characters (got {len(self.token)})")
+        if self.ft_baud not in FT_BAUDS:
+            raise ValueError(f"ft_baud: {self.ft_baud} is not an RFT line rate ({FT_BAUDS})")
+        if self.ft_model is not None and self.ft_model not in FT_MODELS:
+            raise ValueError(f"ft_model: {self.ft_model!r} unknown; allowed: {sorted(FT_MODELS)}")
+        if self.ft_rate_hz is not None and self.ft_rate_hz not in FT_RATES:
+            raise ValueError(f"ft_rate_hz: {self.ft_rate_hz:g} is not an RFT rate ({FT_RATES})")
         if self.driver == "dynamixel" and not self.serial_port:
             raise ValueError("serial_port: required with driver 'dynamixel' (--serial-port DEV)")
         if not is_loopback(self.host) and self.token is None:

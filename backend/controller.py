@@ -5,7 +5,9 @@ Each cycle (``docs/controller.md``):
 1. read the driver (a :class:`~forbal_core.errors.DriverError` ends in ``fault`` mode);
 2. apply queued commands (they run *in the loop thread*, so the driver is only ever used from
    one thread, and they see the state just read);
-3. estimate ``qdd``, the model joint torques and the base wrench at the measured state;
+3. estimate ``qdd``, the model joint torques and the base wrench at the measured state, and
+   take the base force/torque sensor's wrench at the time of the joint reading (if there is a
+   sensor; its faults only mark that value, they never stop the arm);
 4. check the state (hardware errors, non-finite readings, tracking error, overspeed);
 5. compute the next goal for the mode (hold, jog, move, run sample), pass it through the central
    :class:`~backend.safety.GoalLimiter` (joint limits + per-cycle velocity limit) and write it;
@@ -28,7 +30,7 @@ from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from typing import TypeVar
 
-from backend.controller_cycle import CycleMixin, Recorder
+from backend.controller_cycle import CycleMixin, Recorder, WrenchSensor
 from backend.controller_motion import MotionCommandsMixin
 from backend.controller_types import (
     ControllerSettings,
@@ -88,6 +90,8 @@ class Controller(MotionCommandsMixin, CycleMixin):
             process writes it to the state channel); must not block.
         on_loop_start: Called once in the loop thread before the first cycle (e.g. to ask
             the OS for real-time priority for that thread only).
+        ft: The base force/torque sensor (``backend.ft.feed.FtFeed``), or None; asked once
+            per cycle for the wrench at the joint reading (no I/O).
 
     Raises:
         LimitError: ``rate_hz`` or ``jog_timeout_s`` out of range.
@@ -106,6 +110,7 @@ class Controller(MotionCommandsMixin, CycleMixin):
         settings: ControllerSettings | None = None,
         on_publish: Callable[[StateSnapshot], None] | None = None,
         on_loop_start: Callable[[], None] | None = None,
+        ft: WrenchSensor | None = None,
     ) -> None:
         if not 0.0 < rate_hz <= MAX_RATE_HZ:
             raise LimitError(
@@ -126,6 +131,7 @@ class Controller(MotionCommandsMixin, CycleMixin):
         self.rate_hz = float(rate_hz)
         self.period_s = 1.0 / self.rate_hz
         self.recorder = recorder
+        self.ft = ft
         self.estop_torque_off = estop_torque_off
         self.jog_timeout_s = jog_timeout_s
         self.settings = settings or ControllerSettings()

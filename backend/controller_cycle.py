@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from backend.controller_types import ControllerSettings, ControllerStateError
 from backend.estimator import StateEstimator
+from backend.ft.status import OFF, FtInfo
 from backend.looptiming import LoopMeter
 from backend.motion import MotionGenerator
 from backend.runner import RunExecutor
@@ -60,6 +61,15 @@ class Recorder(Protocol):
         ...
 
 
+class WrenchSensor(Protocol):
+    """What the controller needs of the base force/torque sensor (``backend.ft.feed.FtFeed``)."""
+
+    def at(self, t_s: float) -> tuple[Array, FtInfo]:
+        """The measured wrench ``(6,)`` at host time ``t_s`` and its status (cheap, no I/O;
+        NaN when there is none)."""
+        ...
+
+
 @runtime_checkable
 class StatusRecorder(Recorder, Protocol):
     """Optional capability of a recorder: non-final status changes (paused/running)."""
@@ -81,6 +91,7 @@ class CycleMixin:
     limiter: GoalLimiter
     meter: LoopMeter
     recorder: Recorder | None
+    ft: WrenchSensor | None
     estop_torque_off: bool
     estop_by: str | None
     _estop_event: threading.Event
@@ -116,6 +127,8 @@ class CycleMixin:
         self._qdd: Array = np.zeros(n)
         self._tau_model: Array = np.full(n, np.nan)
         self._wrench: Array = np.full(6, np.nan)
+        self._wrench_measured: Array = np.full(6, np.nan)
+        self._ft_info: FtInfo = OFF
         self._loop_stats = LoopStats(rate_target_hz=self.rate_hz)
 
     # ------------------------------------------------------------------------- the cycle
@@ -147,6 +160,8 @@ class CycleMixin:
             self._qdd, self._tau_model, self._wrench = self.estimator.update(
                 st.t_s, st.q_rad, st.qd_rad_s
             )
+            if self.ft is not None:  # aligned to the joint reading; a sensor fault only marks it
+                self._take_wrench(st.t_s)
             if self._mode is not Mode.FAULT:
                 torque_on = not self._torque_off and bool(np.all(st.torque_enabled))
                 faults = check_state(
@@ -186,6 +201,15 @@ class CycleMixin:
             self._next_poll = t + self.settings.fault_poll_s
             if self._mode is not Mode.FAULT:
                 self._enter_fault(t, [self._fault_of(exc)])
+
+    def _take_wrench(self, t_read_s: float) -> None:
+        assert self.ft is not None
+        try:
+            self._wrench_measured, self._ft_info = self.ft.at(t_read_s)
+        except Exception as exc:  # the sensor must never stop the arm
+            self._wrench_measured = np.full(6, np.nan)
+            self._ft_info = FtInfo("fault", message=f"F/T feed failed: {exc}")
+            log.exception("F/T feed failed")
 
     def _desired(self, t: float) -> Array | None:
         """The goal the mode wants this cycle, or None when nothing is to be written."""
@@ -228,6 +252,7 @@ class CycleMixin:
                 st.tau_N_m,
                 self._tau_model,
                 self._wrench,
+                self._wrench_measured,
                 (self._late_s,),
             ]
         )
@@ -431,6 +456,8 @@ class CycleMixin:
             tau_measured=frozen_array(st.tau_N_m if st is not None else nan),
             tau_model=frozen_array(self._tau_model),
             wrench=frozen_array(self._wrench),
+            wrench_measured=frozen_array(self._wrench_measured),
+            ft=self._ft_info if self.ft is not None else None,
             torque_enabled=all(enabled),
             torque_enabled_joints=enabled,
             temperature_C=frozen_array(st.temperature_C if st is not None else nan),

@@ -13,7 +13,7 @@ ProgramFormatError, KinematicsError, TrajectoryError, LimitError,  422
 RobotConfigError, BalanceError, DynamicsError, ExperimentError,
 request validation, a pydantic ValidationError from request data
 NotFoundError, a path id outside 1..2^63-1                          404
-ControllerStateError, RunStatusError, ConflictError                 409
+ControllerStateError, RunStatusError, ConflictError, FtCalibrationError  409
 AccessDenied                                                        403
 PayloadTooLarge                                                     413
 DriverError, ControllerTimeoutError                                 503
@@ -35,6 +35,7 @@ from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.controller import ControllerStateError, ControllerTimeoutError
+from backend.ft.calibration import FtCalibrationError
 from backend.store import NotFoundError, RunStatusError, StoreError
 from forbal_core.errors import (
     BalanceError,
@@ -79,6 +80,7 @@ STATUS_BY_ERROR: tuple[tuple[type[ForbalError], int], ...] = (
     (RunStatusError, 409),
     (ControllerStateError, 409),
     (ConflictError, 409),
+    (FtCalibrationError, 409),
     (ControllerTimeoutError, 503),
     (DriverError, 503),
     (StoreError, 500),

@@ -2,8 +2,14 @@
 
 A sample row holds, in this order, for every joint ``j`` of ``robot.joint_names``: ``q_<j>``
 (rad), ``q_goal_<j>`` (rad), ``qd_<j>`` (rad/s), ``tau_meas_<j>`` (N*m), ``tau_model_<j>``
-(N*m); then the base wrench ``Fx, Fy, Fz`` (N) and ``Mx, My, Mz`` (N*m). The time ``t`` (s) is
-stored beside the row. CSV headers append the unit: ``q_q11_rad``, ``qd_q11_rad_s``, ``Fz_N``.
+(N*m); then the model base wrench ``Fx, Fy, Fz`` (N) and ``Mx, My, Mz`` (N*m). The time ``t``
+(s) is stored beside the row. CSV headers append the unit: ``q_q11_rad``, ``qd_q11_rad_s``,
+``Fz_N``.
+
+A run the controller records (:func:`run_columns`) adds the base wrench measured by the
+force/torque sensor, ``Fx_meas`` ... ``Mz_meas`` (same units; NaN where there was none: no
+sensor, a fault, stale data; runs recorded before the sensor lack the columns), and the cycle's
+``lateness`` (s).
 """
 
 from __future__ import annotations
@@ -100,14 +106,19 @@ def sample_columns(joint_names: Sequence[str]) -> list[str]:
     return [f"{p}_{j}" for p, _ in JOINT_GROUPS for j in joint_names] + list(WRENCH_AXES)
 
 
+#: Measured base wrench columns (F/T sensor, low-passed, calibrated, aligned to the joint
+#: reading), in the order and units of :data:`WRENCH_AXES`.
+MEASURED_AXES = tuple(f"{a}_meas" for a in WRENCH_AXES)
+
 #: Timing column appended by the controller to every recorded row: how late the cycle woke
 #: after its deadline, s (skipped slots included).
 TIMING_COLUMNS = ("lateness",)
 
 
 def run_columns(joint_names: Sequence[str]) -> list[str]:
-    """The columns the controller records: :func:`sample_columns` plus ``lateness`` (s)."""
-    return [*sample_columns(joint_names), *TIMING_COLUMNS]
+    """The columns the controller records: :func:`sample_columns`, the measured wrench
+    :data:`MEASURED_AXES`, then ``lateness`` (s)."""
+    return [*sample_columns(joint_names), *MEASURED_AXES, *TIMING_COLUMNS]
 
 
 def column_unit(name: str) -> str:
@@ -115,7 +126,7 @@ def column_unit(name: str) -> str:
     if unknown)."""
     if name == "t" or name in TIMING_COLUMNS:
         return "s"
-    if name in WRENCH_AXES:
+    if name in WRENCH_AXES or name in MEASURED_AXES:
         return "N" if name[0] == "F" else "N_m"
     # Longest prefix first so that q_goal_ wins over q_.
     for prefix, unit in sorted(JOINT_GROUPS, key=lambda g: -len(g[0])):

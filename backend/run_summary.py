@@ -6,6 +6,11 @@ and moment per axis, and tracking error (goal minus measured) per joint in rad a
 task-space position distance in mm through :func:`forbal_core.kinematics.fk`. Means are plain
 sample means (the recorder samples at a fixed rate); non-finite samples are left out per column.
 
+The wrench measured by the base force/torque sensor (``<axis>_meas`` columns) gets the same
+per-axis metrics under ``measured_*`` keys, and ``wrench_measured`` says how much of the run
+carries it: ``complete``, ``partial`` (a sensor fault, an unplugged cable, stale data) or
+``missing`` (no sensor, or a run recorded before the sensor columns).
+
 :func:`compare_runs` gives the percent reduction of every metric, ``(b - a) / b * 100`` for
 ``a`` = balanced and ``b`` = unbalanced (positive: ``a`` is lower), as the paper reports
 "mean absolute Y moment reduced by 41-66 %".
@@ -18,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from backend.run_samples import RunSamples
+from backend.run_samples import MEASURED_AXES, RunSamples
 from forbal_core.kinematics import fk
 
 if TYPE_CHECKING:
@@ -41,6 +46,13 @@ WRENCH_METRICS: dict[str, tuple[tuple[str, ...], str]] = {
     "moment_mean_abs_N_m": (_MOMENTS, "mean_abs"),
     "moment_max_abs_N_m": (_MOMENTS, "max_abs"),
 }
+#: The same per-axis metrics of the wrench measured by the F/T sensor (keyed Fx..Mz).
+MEASURED_METRICS: dict[str, tuple[tuple[str, ...], str]] = {
+    f"measured_{key}": (axes, how) for key, (axes, how) in WRENCH_METRICS.items()
+}
+#: A run whose samples carry all six measured values in at least this fraction is
+#: ``complete`` (one sample in a thousand may miss: a reader thread scheduled late).
+COMPLETE_FRACTION = 0.999
 #: Per-joint tracking metrics (q_goal - q), rad.
 TRACKING_METRICS = ("tracking_mean_abs_rad", "tracking_rms_rad", "tracking_max_abs_rad")
 #: Task-space position error |p(q_goal) - p(q)| metrics, mm (None without a robot model).
@@ -51,7 +63,13 @@ TIMING_MAX_MISSED_FRACTION = 0.01
 #: five 100 Hz samples: the measured torques and wrench of that stretch are not the plan's).
 TIMING_MAX_LATE_S = 0.05
 #: Every key :func:`compare_runs` compares.
-METRIC_KEYS = (*JOINT_METRICS, *WRENCH_METRICS, *TRACKING_METRICS, *TASK_METRICS)
+METRIC_KEYS = (
+    *JOINT_METRICS,
+    *WRENCH_METRICS,
+    *MEASURED_METRICS,
+    *TRACKING_METRICS,
+    *TASK_METRICS,
+)
 
 
 def _stat(x: NDArray[np.float64], how: str) -> float | None:
@@ -152,7 +170,9 @@ def summarize(
         ``tracking_rms_rad``, ``tracking_max_abs_rad``; per-axis dicts ``force_mean_abs_N``,
         ``force_max_abs_N`` (Fx, Fy, Fz) and ``moment_mean_abs_N_m``, ``moment_max_abs_N_m``
         (Mx, My, Mz); scalars ``task_error_mean_mm``, ``task_error_rms_mm``,
-        ``task_error_max_mm``; ``timing`` (:func:`timing_summary`).
+        ``task_error_max_mm``; ``measured_force_mean_abs_N`` ... ``measured_moment_max_abs_N_m``
+        (the F/T sensor's wrench, keyed Fx..Mz, None where it is missing) and
+        ``wrench_measured`` (:func:`measured_coverage`); ``timing`` (:func:`timing_summary`).
     """
     joints = samples.joint_names
     n = len(samples)
@@ -169,6 +189,13 @@ def summarize(
         }
     for key, (axes, how) in WRENCH_METRICS.items():
         out[key] = {a: _stat(samples[a], how) if a in samples else None for a in axes}
+    for key, (axes, how) in MEASURED_METRICS.items():
+        cols = [f"{a}_meas" for a in axes]
+        out[key] = {
+            a: _stat(samples[c], how) if c in samples else None
+            for a, c in zip(axes, cols, strict=True)
+        }
+    out["wrench_measured"] = measured_coverage(samples)
 
     q, q_goal = samples.joints("q"), samples.joints("q_goal")
     err = None if q is None or q_goal is None else q_goal - q
@@ -180,6 +207,31 @@ def summarize(
         out[key] = None if dist_mm is None else _stat(dist_mm, how)
     out["timing"] = timing_summary(samples, period_s=period_s)
     return out
+
+
+def measured_coverage(samples: RunSamples) -> dict[str, Any]:
+    """How much of a run carries the measured wrench.
+
+    Returns:
+        ``status``: ``complete`` (all six values in at least :data:`COMPLETE_FRACTION` of the
+        samples), ``partial`` (some) or ``missing`` (none, or no sensor columns); ``fraction``
+        of the samples with all six; ``first_gap_s``: the time of the first sample without
+        them (None when there is none).
+    """
+    n = len(samples)
+    if n == 0 or any(c not in samples for c in MEASURED_AXES):
+        return {"status": "missing", "fraction": 0.0, "first_gap_s": None}
+    ok = np.all(np.isfinite(np.stack([samples[c] for c in MEASURED_AXES], axis=1)), axis=1)
+    fraction = float(ok.mean())
+    if fraction >= COMPLETE_FRACTION:
+        status = "complete"
+    elif fraction > 0.0:
+        status = "partial"
+    else:
+        status = "missing"
+    gaps = np.flatnonzero(~ok)
+    first_gap = float(samples.t_s[gaps[0]]) if gaps.size else None
+    return {"status": status, "fraction": round(fraction, 4), "first_gap_s": first_gap}
 
 
 def _task_error_mm(

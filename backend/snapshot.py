@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from backend.ft.status import FtInfo
 from forbal_core.robot import Robot
 
 Array = NDArray[np.float64]
@@ -245,6 +246,10 @@ class StateSnapshot:
         age_s: How old that state was when the snapshot was published, s.
         stale: True when this cycle could not read the driver (a failing bus in fault or
             e-stop): the measured values are the last ones read, ``age_s`` old.
+        wrench_measured: Base wrench measured by the force/torque sensor ``(6,)`` in the order
+            of ``wrench`` (low-passed, calibrated, the newest sample not after this cycle's
+            joint reading), NaN where there is none.
+        ft: The sensor's status at this cycle (None: no sensor configured).
     """
 
     robot: str
@@ -276,6 +281,8 @@ class StateSnapshot:
     t_read: float = math.nan
     age_s: float = math.nan
     stale: bool = True
+    wrench_measured: Array = field(default_factory=lambda: frozen_array(np.full(6, np.nan)))
+    ft: FtInfo | None = None
 
     def wrench_dict(self) -> dict[str, float]:
         """The wrench by component name ``{Fx, Fy, Fz, Mx, My, Mz}``."""
@@ -303,6 +310,10 @@ class StateSnapshot:
             "tau_measured": _nums(self.tau_measured),
             "tau_model": _nums(self.tau_model),
             "wrench": {k: _num(v) for k, v in self.wrench_dict().items()},
+            "wrench_measured": {
+                k: _num(v) for k, v in zip(WRENCH_AXES, self.wrench_measured.tolist(), strict=True)
+            },
+            "ft": None if self.ft is None else self.ft.to_dict(),
             "torque_enabled": self.torque_enabled,
             "torque_enabled_joints": list(self.torque_enabled_joints),
             "servo": {

@@ -53,6 +53,14 @@ def register(subparsers: Any) -> None:
     u.add_argument("--serial-port", default=None, metavar="DEV", help="Dynamixel bus device")
     u.add_argument("--data", default=None, metavar="DIR", help="backend data directory")
     u.add_argument(
+        "--ft-port",
+        default=None,
+        metavar="DEV",
+        help="base force/torque sensor device (or sim, off; default: simulated with the sim "
+        "driver, none with dynamixel)",
+    )
+    u.add_argument("--ft-baud", type=int, default=None, help="F/T sensor line rate")
+    u.add_argument(
         "--backend-port", type=int, default=8000, help="backend HTTP port (0 = any free port)"
     )
     _console_options(u)
@@ -130,6 +138,8 @@ def start_backend(
         ("--driver", args.driver),
         ("--serial-port", args.serial_port),
         ("--data", args.data),
+        ("--ft-port", getattr(args, "ft_port", None)),
+        ("--ft-baud", getattr(args, "ft_baud", None)),
     ):
         if value is not None:
             cmd += [opt, str(value)]

@@ -435,6 +435,20 @@ class ControlClient:
         out: dict[str, Any] = self._call("driver_info", timeout_s=5.0)
         return out
 
+    @property
+    def has_ft(self) -> bool:
+        """True when the control process has a base force/torque sensor."""
+        return bool(self.info.get("ft", False))
+
+    def ft(self, command: str, *, timeout_s: float = 5.0, **kwargs: Any) -> dict[str, Any] | None:
+        """A sensor command (``ft_info``, ``ft_bias``, ``ft_calibrate``,
+        ``ft_reset_calibration``, ``ft_reconnect``: :meth:`backend.control.server.ControlServer.
+        _ft`); returns the sensor's status, None without a sensor."""
+        if not command.startswith("ft_"):
+            raise ValueError(f"not a sensor command: {command!r}")
+        out: dict[str, Any] | None = self._call(command, timeout_s=timeout_s, **kwargs)
+        return out
+
     def recorder_stats(self) -> dict[str, Any]:
         """The control process's recorder counters."""
         out: dict[str, Any] = self._call("recorder_stats", timeout_s=5.0)

@@ -37,6 +37,11 @@ COMMANDS = frozenset(
         "set_counter_masses",
         "driver_info",
         "recorder_stats",
+        "ft_info",
+        "ft_bias",
+        "ft_calibrate",
+        "ft_reset_calibration",
+        "ft_reconnect",
         "shutdown",
     }
 )

@@ -8,9 +8,11 @@ stops it. It:
    summaries are left to the web process);
 2. opens the run recorder (samples and statuses to SQLite from a writer thread: ``add()`` only
    enqueues, so the disk never blocks the loop; no summaries here);
-3. builds the driver and the :class:`~backend.controller.Controller`, whose loop thread asks the
-   OS for real-time priority (SCHED_FIFO, else a lower nice value: :func:`ask_realtime`) and
-   publishes every snapshot to the state channel (:mod:`backend.control.channel`);
+3. builds the driver, the base force/torque sensor's feed (:mod:`backend.ft`: the loop takes
+   its wrench at every joint reading; its reader thread, if any, lives here too) and the
+   :class:`~backend.controller.Controller`, whose loop thread asks the OS for real-time
+   priority (SCHED_FIFO, else a lower nice value: :func:`ask_realtime`) and publishes every
+   snapshot to the state channel (:mod:`backend.control.channel`);
 4. listens for commands (:mod:`backend.control.protocol`) on an abstract unix socket; each
    request runs in a small thread pool, so an e-stop never waits behind a slow command.
 
@@ -38,6 +40,8 @@ from backend.config import Settings
 from backend.control.channel import StateWriter
 from backend.control.protocol import COMMANDS, ErrorReply, control_address
 from backend.controller import Controller
+from backend.ft.build import build_feed
+from backend.ft.feed import FtFeed
 from backend.recorder import RunRecorder
 from backend.snapshot import Mode
 from backend.store import Store
@@ -111,6 +115,7 @@ class ControlServer:
         self.store_path = Store(settings.data_dir, recover=False).path  # resolves the file
         self.recorder = RunRecorder(self.store_path, summarize=False)
         self.driver = build_driver(self.robot, settings)
+        self.ft: FtFeed | None = build_feed(settings, self.driver)
         self.channel = StateWriter(state_path)
         self.realtime: dict[str, Any] = {"policy": "pending"}
         # A rate the bus cannot carry would overrun every cycle: run at what it carries and
@@ -128,6 +133,7 @@ class ControlServer:
             jog_timeout_s=settings.jog_timeout_s,
             on_publish=self.channel.publish,
             on_loop_start=self._loop_start,
+            ft=self.ft,
         )
         self.orphan_idle_s = orphan_idle_s
         self.started_at = time.time()
@@ -155,6 +161,7 @@ class ControlServer:
                 "physics_switchable": isinstance(self.driver, SwitchesCounterMasses),
                 "started_at": self.started_at,
                 "state_path": str(self.channel.path),
+                "ft": self.ft is not None,
             }
         if command == "driver_info":
             report = self.driver.report if isinstance(self.driver, ReportsConnect) else None
@@ -166,11 +173,31 @@ class ControlServer:
             }
         if command == "recorder_stats":
             return {"stats": self.recorder.stats, "queue": self.recorder.queue_depth}
+        if command.startswith("ft_"):
+            return self._ft(command, kwargs)
         if command == "shutdown":
             self._done.set()
             return None
         method = getattr(c, command)
         return method(**kwargs)
+
+    def _ft(self, command: str, kwargs: dict[str, Any]) -> dict[str, Any] | None:
+        """The sensor's commands, in a command thread (never the loop's): None without a
+        sensor. A calibration step waits for its window of packets here."""
+        ft = self.ft
+        if ft is None:
+            return None
+        if command == "ft_bias":
+            ft.bias(bool(kwargs["on"]))
+        elif command == "ft_calibrate":
+            snap = self.controller.snapshot()
+            pose = dict(zip(snap.joint_names, (float(x) for x in snap.q.tolist()), strict=True))
+            return ft.calibrate(int(kwargs["step"]), window_s=float(kwargs["window_s"]), pose=pose)
+        elif command == "ft_reset_calibration":
+            return ft.reset_calibration()
+        elif command == "ft_reconnect":
+            ft.restart()
+        return ft.info()
 
     def _serve_connection(self, conn: Connection) -> None:
         send_lock = threading.Lock()
@@ -249,6 +276,8 @@ class ControlServer:
             self.controller.stop()
         finally:
             try:
+                if self.ft is not None:
+                    self.ft.stop()
                 self.recorder.close()
             finally:
                 self.channel.close()

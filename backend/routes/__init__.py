@@ -64,6 +64,7 @@ def routers() -> list[APIRouter]:
         balance,
         driver,
         experiments,
+        ft,
         health,
         jog,
         programs,
@@ -81,5 +82,6 @@ def routers() -> list[APIRouter]:
         runs.router,
         experiments.router,
         balance.router,
+        ft.router,
         ws.router,
     ]

@@ -49,7 +49,14 @@ router = APIRouter(tags=["runs"])
 RunStatus = Literal["planned", "running", "paused", "completed", "stopped", "aborted", "failed"]
 
 #: Summary keys that a plan cannot have (no measurement): left out of plan summaries.
-_MEASURED_PREFIXES = ("tau_meas_", "tracking_", "task_error_", "timing")
+_MEASURED_PREFIXES = (
+    "tau_meas_",
+    "tracking_",
+    "task_error_",
+    "timing",
+    "measured_",
+    "wrench_measured",
+)
 
 
 # ----------------------------------------------------------------------------- helpers

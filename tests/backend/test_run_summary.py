@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from backend.run_samples import run_columns
 from backend.run_summary import METRIC_KEYS, compare_runs, summarize
 from backend.store import RunSamples, sample_columns
 from forbal_core.kinematics import fk
@@ -147,3 +148,43 @@ def test_compare_runs_percent_reduction() -> None:
     assert red["force_mean_abs_N"] == {"Fx": 25.0, "Fz": None}
     assert red["task_error_mean_mm"] == pytest.approx(60.0)
     assert red["tau_meas_mean_abs_N_m"] is None
+
+
+def _recorded(robot: Robot, data: np.ndarray, measured: np.ndarray) -> RunSamples:
+    """Samples as the controller records them: the standard row, the measured wrench, lateness."""
+    cols = tuple(run_columns(robot.joint_names))
+    n = data.shape[0]
+    full = np.hstack([data, measured, np.zeros((n, 1))])
+    t = 0.01 * np.arange(n)
+    return RunSamples(run_id=1, columns=cols, seq=np.arange(n, dtype=np.int64), t_s=t, data=full)
+
+
+def test_measured_wrench_metrics_and_coverage() -> None:
+    robot = load_robot("forbal2")
+    s, data = _random_run(robot, 200, seed=5)
+    k = robot.n_joints
+    measured = data[:, 5 * k :] + np.random.default_rng(6).normal(0.0, 0.1, (200, 6))
+    out = summarize(_recorded(robot, data, measured), robot=robot)
+    assert out["measured_moment_mean_abs_N_m"]["My"] == pytest.approx(np.abs(measured[:, 4]).mean())
+    assert out["measured_force_max_abs_N"]["Fz"] == pytest.approx(np.abs(measured[:, 2]).max())
+    assert out["moment_mean_abs_N_m"]["My"] == pytest.approx(np.abs(data[:, 5 * k + 4]).mean())
+    assert out["wrench_measured"] == {"status": "complete", "fraction": 1.0, "first_gap_s": None}
+    cut = measured.copy()
+    cut[150:] = np.nan  # the sensor was unplugged at sample 150
+    part = summarize(_recorded(robot, data, cut), robot=robot)
+    assert part["wrench_measured"] == {"status": "partial", "fraction": 0.75, "first_gap_s": 1.5}
+    assert part["measured_force_mean_abs_N"]["Fz"] == pytest.approx(
+        np.abs(measured[:150, 2]).mean()
+    )
+    one = measured.copy()
+    one[7, 3] = np.nan  # one axis of one sample in 200 is a gap too
+    assert summarize(_recorded(robot, data, one))["wrench_measured"]["status"] == "partial"
+    none = summarize(_recorded(robot, data, np.full_like(measured, np.nan)), robot=robot)
+    assert none["wrench_measured"]["status"] == "missing"
+    assert none["measured_force_mean_abs_N"]["Fz"] is None
+    # a run recorded before the sensor columns existed
+    assert summarize(s, robot=robot)["wrench_measured"]["status"] == "missing"
+    red = compare_runs(part, out)["measured_moment_mean_abs_N_m"]
+    a, b = np.abs(measured[:150, 4]).mean(), np.abs(measured[:, 4]).mean()
+    assert red["My"] == pytest.approx((b - a) / b * 100.0)
+    assert "measured_moment_mean_abs_N_m" in METRIC_KEYS
