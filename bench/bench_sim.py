@@ -1,9 +1,16 @@
-"""Simulated arm: real-time factor of the physics (CPU and wall seconds per simulated second).
+"""Simulated arm: simulated seconds per CPU second, the float integrator against the reference.
 
-The console runs the simulator in real time, so one simulated second must cost well under one
-wall second; batch experiments want it as cheap as possible. Drives ``SimDriver`` in batch mode
-with a 100 Hz goal/read loop along the paper's trajectory (Forbal-2 trajectory 4, Forbal-5
-trajectory 3). Run: ``.venv/bin/python bench/bench_sim.py``.
+The console runs the simulator in real time next to the control loop, and batch experiments want
+it as cheap as possible. Drives ``SimDriver`` in batch mode with a 100 Hz goal/read loop, for
+Forbal-2 (paper trajectory 4) and Forbal-5 (paper trajectory 3), unbalanced, in two cases:
+
+* ``rest``: torque on, holding the first sample for 5 s (the console's idle arm);
+* ``trajectory``: following the paper trajectory (8.5 s).
+
+Each case runs with the default integrator (``ArmPhysics``: plain floats, ``step_floats``) and
+with the reference integrator (``reference=True``: numpy, ``step_solver``), interleaved in the
+same process, so the ratio holds under whatever load the machine has; the load average is
+printed before and after. Run: ``nice -n 19 .venv/bin/python bench/bench_sim.py``.
 """
 
 from __future__ import annotations
@@ -20,41 +27,57 @@ from forbal_core.paper_trajectories import paper_program
 from forbal_core.robot import load_robot
 from forbal_core.trajectory import Waypoints, plan
 
+CASES = (("forbal2", 4), ("forbal5", 3))
+REST_S = 5.0
 
-def measure(robot_name: str, trajectory: int, counter_masses: str) -> tuple[float, float, float]:
-    """(simulated s, CPU s, wall s) of running the trajectory once at 100 Hz in batch mode."""
+
+def goals(robot_name: str, trajectory: int, case: str) -> np.ndarray:
+    """Goal per 10 ms ``(N, n)``: the paper trajectory, or its first sample held."""
     robot = load_robot(robot_name)
     program = paper_program(robot_name, trajectory)
     wp = Waypoints(
         t_s=np.asarray(program.t_s), values=np.asarray(program.values), space=program.space
     )
-    traj = plan(robot, wp, dt_s=0.01)
-    driver = SimDriver(robot, counter_masses=counter_masses, realtime=False, q0_rad=traj.q[0])
+    q = plan(robot, wp, dt_s=0.01).q
+    return np.repeat(q[:1], round(REST_S / 0.01), axis=0) if case == "rest" else q
+
+
+def measure(robot_name: str, q_goal: np.ndarray, *, reference: bool) -> tuple[float, float]:
+    """(simulated s, CPU s) of the 100 Hz goal/advance/read loop over ``q_goal``."""
+    robot = load_robot(robot_name)
+    driver = SimDriver(
+        robot, counter_masses="none", realtime=False, q0_rad=q_goal[0], reference=reference
+    )
     driver.connect()
     driver.set_torque(True)
-    cpu, wall = time.process_time(), time.perf_counter()
-    for q in traj.q:
+    cpu = time.process_time()
+    for q in q_goal:
         driver.write_goal(q)
         driver.advance(0.01)
         driver.read_state()
-    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    cpu = time.process_time() - cpu
     driver.close()
-    return traj.n_samples * 0.01, cpu, wall
+    return len(q_goal) * 0.01, cpu
 
 
 def main() -> None:
+    load0 = os.getloadavg()
     print(f"# bench_sim  {datetime.date.today()}  {platform.machine()}  {os.cpu_count()} cores")
+    print(f"# load average before: {load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f}")
     print(
-        f"{'robot':8s} {'traj':>4s} {'counter masses':>14s} {'sim s':>6s} "
-        f"{'CPU s/sim s':>11s} {'wall s/sim s':>12s}"
+        f"{'robot':8s} {'case':>10s} {'sim s':>6s} {'sim s/CPU s':>11s} "
+        f"{'reference':>9s} {'ratio':>6s}"
     )
-    for robot, traj in (("forbal2", 4), ("forbal5", 3)):
-        for cm in ("none", "theoretical"):
-            sim_s, cpu, wall = measure(robot, traj, cm)
-            print(
-                f"{robot:8s} {traj:4d} {cm:>14s} {sim_s:6.2f} {cpu / sim_s:11.3f} "
-                f"{wall / sim_s:12.3f}"
-            )
+    for robot, traj in CASES:
+        for case in ("rest", "trajectory"):
+            q_goal = goals(robot, traj, case)
+            measure(robot, q_goal[:20], reference=False)  # warm caches (dynamics model)
+            sim_s, cpu_fast = measure(robot, q_goal, reference=False)
+            _, cpu_ref = measure(robot, q_goal, reference=True)
+            fast, ref = sim_s / cpu_fast, sim_s / cpu_ref
+            print(f"{robot:8s} {case:>10s} {sim_s:6.2f} {fast:11.1f} {ref:9.1f} {fast / ref:6.2f}")
+    load1 = os.getloadavg()
+    print(f"# load average after: {load1[0]:.1f} {load1[1]:.1f} {load1[2]:.1f}")
 
 
 if __name__ == "__main__":

@@ -120,6 +120,7 @@ class DynamicsModel:
         self._g = np.array([0.0, 0.0, -robot.gravity_m_s2])
         self._L = lump(robot, self.counter_masses_kg)
         self.reflected_inertia_kg_m2 = _reflected_inertia(robot)
+        self._reflected_l: list[float] = self.reflected_inertia_kg_m2.tolist()
         self._ref = ReferencePath(robot, self._L, self._g)
         self._fast: PlanarPath | None = None
         ident = identify_planar(robot, self._L) if planar else None
@@ -227,6 +228,21 @@ class DynamicsModel:
         M = 0.5 * (M + np.swapaxes(M, -1, -2))
         n = self.robot.n_joints
         return M.reshape(*lead, n, n), (tau_g + tau_in).reshape(*lead, n)
+
+    def mass_matrix_and_bias_floats(
+        self, q: list[float], qd: list[float]
+    ) -> tuple[list[list[float]], list[float]]:
+        """:meth:`mass_matrix_and_bias` of one finite sample on Python floats, unchecked (the
+        simulator's per-step call: ``q``, ``qd`` of length n_joints). The planar path does it
+        in plain Python (~10x cheaper than numpy on one sample); the reference path through
+        numpy. M is symmetric with the reflected rotor inertia on its diagonal."""
+        if self._fast is None:
+            M, bias = self.mass_matrix_and_bias(np.array(q), np.array(qd))
+            return M.tolist(), bias.tolist()
+        Mf, bias_f = self._fast.mass_and_bias_floats(q, qd)
+        for j, r in enumerate(self._reflected_l):
+            Mf[j][j] += r
+        return Mf, bias_f
 
     def forward_dynamics(self, q: ArrayLike, qd: ArrayLike, tau: ArrayLike) -> Array:
         """Joint accelerations ``M(q)^-1 (tau - bias(q, qd))``, ``(..., n)`` rad/s^2."""

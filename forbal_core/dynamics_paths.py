@@ -19,6 +19,7 @@ inertia, caching and the public API are in :mod:`forbal_core.dynamics`. See ``do
 from __future__ import annotations
 
 from dataclasses import dataclass
+from math import cos, sin
 
 import numpy as np
 from numpy.typing import NDArray
@@ -202,6 +203,12 @@ class PlanarPath:
         self.m_tot = float(L.mass.sum() + L.static_mass)
         self.mc0 = L.mass @ self.c0 + (L.static_moment[0] + 1j * L.static_moment[2])
         self.my = float(L.mass @ self.y + L.static_moment[1])
+        # Plain-Python copies for mass_and_bias_floats (one sample: numpy calls cost more there).
+        self._S_l: list[list[float]] = self.S.tolist()
+        self._th0_l: list[float] = self.theta0.tolist()
+        self._W_l: list[list[complex]] = self.W.tolist()
+        self._gmGc_l: list[complex] = (-(-1j * gravity) * self.mGc).tolist()
+        self._jyy_l: list[float] = jyy.tolist()
 
     def _angles(self, q: Array) -> tuple[Array, CArray]:
         th = self.theta0 + q @ self.S.T
@@ -255,6 +262,56 @@ class PlanarPath:
             axis=-1,
         )
         return tau_g, tau_in, w_g, w_in, self.mass_matrix(q) if with_mass else None
+
+    def mass_and_bias_floats(
+        self, q: list[float], qd: list[float]
+    ) -> tuple[list[list[float]], list[float]]:
+        """Mass matrix (without rotor inertia, not symmetrised: exactly symmetric here) and bias
+        ``h(q, qd)`` of one sample on Python floats, the simulator's per-step evaluation. Same
+        formulas as :meth:`mass_matrix` and :meth:`inverse` at ``qdd = 0``:
+        ``M = Re(S^T diag(conj E) W diag(E) S) + S^T diag(jyy) S`` and
+        ``h = S^T Re(conj(i E) (W A - i g mGc))``, ``A = -thd^2 E``, ``thd = S qd``.
+        """
+        S, W = self._S_l, self._W_l
+        K, n = len(S), len(q)
+        E: list[complex] = []
+        thd: list[float] = []
+        for k in range(K):
+            Sk = S[k]
+            th, w = self._th0_l[k], 0.0
+            for j in range(n):
+                th += Sk[j] * q[j]
+                w += Sk[j] * qd[j]
+            E.append(complex(cos(th), sin(th)))
+            thd.append(w)
+        A = [-(thd[k] * thd[k]) * E[k] for k in range(K)]
+        # core[k][l] = Re(conj(E_k) W_kl E_l) (+ jyy on the diagonal); bias in angle space.
+        core = [[0.0] * K for _ in range(K)]
+        gen = [0.0] * K
+        for k in range(K):
+            Wk, Ek_c = W[k], E[k].conjugate()
+            acc = self._gmGc_l[k]
+            for m in range(K):
+                acc += Wk[m] * A[m]
+                core[k][m] = (Ek_c * Wk[m] * E[m]).real
+            core[k][k] += self._jyy_l[k]
+            gen[k] = (Ek_c * -1j * acc).real
+        M = [[0.0] * n for _ in range(n)]
+        bias = [0.0] * n
+        for j in range(n):
+            bj = 0.0
+            for k in range(K):
+                bj += S[k][j] * gen[k]
+            bias[j] = bj
+            for m in range(j, n):
+                acc = 0.0
+                for k in range(K):
+                    Skj, ck = S[k][j], core[k]
+                    if Skj != 0.0:
+                        for l in range(K):
+                            acc += Skj * ck[l] * S[l][m]
+                M[j][m] = M[m][j] = acc
+        return M, bias
 
     def mass_matrix(self, q: Array) -> Array:
         """Mass matrix ``(N, n, n)`` without the reflected rotor inertia."""

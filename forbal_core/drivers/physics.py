@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from forbal_core.drivers import units
+from forbal_core.drivers import step_floats, units
 from forbal_core.drivers.base import Gains, clamp_goal, goal_within_limits, joint_index
 from forbal_core.drivers.step_solver import ServoLine, solve_step
 from forbal_core.dynamics import DynamicsModel, dynamics_model
@@ -98,6 +98,9 @@ class ArmPhysics:
             (the drivers clamp first); False accepts it and the arm meets its hard stops.
         dynamics_period_s: Re-evaluation period of ``M`` and ``h``; None: 1 ms for planar
             robots, 10 ms for spatial ones. ``step_s`` gives the exact model at every step.
+        reference: Step with the reference integrator (numpy arrays, :mod:`.step_solver`)
+            instead of the same integrator on plain floats (:mod:`.step_floats`, several times
+            cheaper; the two agree to rounding, tested). For tests and benchmarks.
     """
 
     def __init__(
@@ -112,6 +115,7 @@ class ArmPhysics:
         hard_stops: bool = True,
         strict_goals: bool = True,
         dynamics_period_s: float | None = None,
+        reference: bool = False,
     ) -> None:
         if not 1e-5 <= step_s <= 0.01:
             raise DriverError(
@@ -125,6 +129,7 @@ class ArmPhysics:
         self.derivative_time_base_s = float(derivative_time_base_s)
         self.hard_stops = hard_stops
         self.strict_goals = strict_goals
+        self.reference = reference
         n = self._n = robot.n_joints
         self._i11 = robot.joint_names.index("q11")
         self._i21 = robot.joint_names.index("q21")
@@ -338,8 +343,11 @@ class ArmPhysics:
         self._pending_s += dt_s
         n = int(np.floor(self._pending_s / self.step_s + 1e-9))
         self._pending_s = max(0.0, self._pending_s - n * self.step_s)
-        for _ in range(n):
-            self._step_once()
+        if self.reference:
+            for _ in range(n):
+                self._step_once()
+        elif n > 0:
+            self._run_floats(n)
         return n
 
     def _ticks(self, q: Array) -> Array:
@@ -395,6 +403,96 @@ class ArmPhysics:
         self._qdd = (v_new - v) / h
         self._q, self._qd = q_new, v_new
         self._steps += 1
+
+    def _run_floats(self, steps: int) -> None:
+        """``steps`` of :meth:`_step_once` on Python floats (same operations, same order of the
+        decisions; see :mod:`.step_floats`): the state goes to lists once per call, not per
+        step, and the per-step outputs (torques, duty, acceleration) are kept of the last step
+        only."""
+        h, n, every = self.step_s, self._n, self._every
+        q, v = self._q.tolist(), self._qd.tolist()
+        goal_ticks, jump = self._goal_ticks.tolist(), self._goal_jump.tolist()
+        t0, dgt = self._t0.tolist(), self._dgt.tolist()
+        kp, kd_td, ki = self._kp.tolist(), self._kd_td.tolist(), self._ki.tolist()
+        a_pwm, L = self._a_pwm.tolist(), self._pwm_limit.tolist()
+        en = self._enabled.tolist()
+        dg, stall, w0 = self._dg.tolist(), self._stall.tolist(), self._w0.tolist()
+        full = float(units.PWM_FULL)
+        gain = [dg[k] * stall[k] / full if en[k] else 0.0 for k in range(n)]
+        emf = [dg[k] ** 2 * stall[k] / w0[k] if en[k] else 0.0 for k in range(n)]
+        servo = (a_pwm, L, gain, emf)
+        visc = self._viscous.tolist()
+        lam = (h * self._coulomb).tolist()
+        tau_ext = self._tau_ext.tolist()
+        integral, td, any_ki = self._integral.tolist(), self.derivative_time_base_s, self._any_ki
+        lo, hi, i11, i21 = self._lo.tolist(), self._hi.tolist(), self._i11, self._i21
+        s_lo, s_hi = float(self._s_lo), float(self._s_hi)
+        model = self.model
+        M = None if self._M is None else self._M.tolist()
+        bias, slope, age = self._bias.tolist(), self._bias_slope.tolist(), self._age
+        at_q, at_v = self._at_q.tolist(), self._at_v.tolist()
+        pwm0, f, tau, v_prev = [0.0] * n, [0.0] * n, [0.0] * n, v
+        for _ in range(steps):
+            # Held M, extrapolated h: _dynamics.
+            if M is not None and q == at_q and v == at_v:
+                bias_now = bias
+            else:
+                if M is None or age >= every:
+                    at_q, at_v = q, v
+                    M_new, b_new = model.mass_matrix_and_bias_floats(q, v)
+                    if M is not None:
+                        slope = [(b_new[k] - bias[k]) / every for k in range(n)]
+                    else:
+                        slope = [0.0] * n
+                    M, bias, age = M_new, b_new, 0
+                bias_now = [bias[k] + slope[k] * age for k in range(n)] if every > 1 else bias
+                age += 1
+            assert M is not None
+            e = [goal_ticks[k] - (t0[k] + dgt[k] * q[k]) for k in range(n)]
+            pwm0 = [kp[k] * e[k] + kd_td[k] * jump[k] / h for k in range(n)]
+            jump = [0.0] * n
+            if any_ki:
+                integral = [integral[k] + e[k] * h / td if en[k] else 0.0 for k in range(n)]
+                pwm0 = [pwm0[k] + min(max(ki[k] * integral[k], -L[k]), L[k]) for k in range(n)]
+            A0 = [row.copy() for row in M]
+            b0 = [0.0] * n
+            for k in range(n):
+                A0[k][k] += h * visc[k]
+                Mk, acc = M[k], 0.0
+                for j in range(n):
+                    acc += Mk[j] * v[j]
+                b0[k] = acc + h * (tau_ext[k] - bias_now[k])
+            solved = step_floats.solve_step(A0, b0, h, lam, (pwm0, *servo), v)
+            if solved is None:  # the reference's iterative fallbacks, on arrays
+                sl = ServoLine(*(np.array(x) for x in (pwm0, *servo)))
+                arrays = solve_step(np.array(A0), np.array(b0), h, np.array(lam), sl, np.array(v))
+                solved = (arrays[0].tolist(), arrays[1].tolist(), arrays[2].tolist())
+            v_new, f, tau = solved
+            q_new = [q[k] + h * v_new[k] for k in range(n)]
+            s_int = q_new[i11] + q_new[i21]
+            if self.hard_stops and (
+                s_int > s_hi
+                or s_int < s_lo
+                or any(q_new[k] > hi[k] or q_new[k] < lo[k] for k in range(n))
+            ):
+                q_a, v_a = self._hard_stops(np.array(q_new), np.array(v_new), np.array(M))
+                q_new, v_new = q_a.tolist(), v_a.tolist()
+                M, bias, slope, age = None, [0.0] * n, [0.0] * n, 0  # as _invalidate
+                at_q = at_v = [float("nan")] * n
+            v_prev, q, v = v, q_new, v_new
+        self._steps += steps
+        self._q, self._qd = np.array(q), np.array(v)
+        self._goal_jump = np.array(jump)
+        self._integral = np.array(integral)
+        self._M = None if M is None else np.array(M)
+        self._bias, self._bias_slope, self._age = np.array(bias), np.array(slope), age
+        self._at_q, self._at_v = np.array(at_q), np.array(at_v)
+        v_a, pwm0_a = self._qd, np.array(pwm0)
+        self._tau_motor = np.array(tau)
+        self._tau_fric = np.array(f) / h - self._viscous * v_a
+        duty = np.minimum(np.maximum(pwm0_a - self._a_pwm * v_a, -self._pwm_limit), self._pwm_limit)
+        self._duty = np.where(self._enabled, duty / units.PWM_FULL, 0.0)
+        self._qdd = (v_a - np.array(v_prev)) / h
 
     def _hard_stops(self, q: Array, v: Array, M: Array) -> tuple[Array, Array]:
         """Inelastic stops: project q into the limits and remove the outward velocity along
