@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from forbal_core.dynamics_floats import SpatialFloats
 from forbal_core.dynamics_paths import (
     PlanarPath,
     ReferencePath,
@@ -133,6 +134,16 @@ class DynamicsModel:
                     stacklevel=2,
                 )
                 self._fast = None
+        self._floats: SpatialFloats | None = None
+        if robot.is_spatial and set(robot.joint_names) == {"q0", "q11", "q21", "q3", "q4"}:
+            self._floats = SpatialFloats(robot, self._L, robot.gravity_m_s2)
+            if not self._floats_agree():
+                warnings.warn(
+                    f"{robot.name}: float dynamics disagree with frames; using numpy per sample",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+                self._floats = None
 
     @property
     def uses_planar_path(self) -> bool:
@@ -153,6 +164,22 @@ class DynamicsModel:
         pairs = [(x, y) for x, y in zip(a, b, strict=True) if x is not None and y is not None]
         pairs.append((self._ref.gravity(q), self._fast.gravity(q)))
         return len(pairs) == 6 and all(np.allclose(x, y, rtol=1e-9, atol=1e-10) for x, y in pairs)
+
+    def _floats_agree(self) -> bool:
+        assert self._floats is not None
+        rng = np.random.default_rng(8)
+        for _ in range(5):
+            q, qd = rng.uniform(-1.0, 1.0, (2, self.robot.n_joints))
+            M, bias = self.mass_matrix_and_bias(q, qd)
+            M_f, bias_f = self._floats.mass_and_bias(q.tolist(), qd.tolist())
+            M_f = np.array(M_f) + np.diag(self.reflected_inertia_kg_m2)
+            scale = float(np.abs(M).max())
+            if not (
+                np.allclose(M_f, M, rtol=1e-9, atol=1e-12 * scale)
+                and np.allclose(bias_f, bias, rtol=1e-9, atol=1e-10)
+            ):
+                return False
+        return True
 
     # ------------------------------------------------------------------------------- inputs
     def _arrays(self, **named: ArrayLike) -> tuple[tuple[int, ...], list[Array]]:
@@ -233,13 +260,17 @@ class DynamicsModel:
         self, q: list[float], qd: list[float]
     ) -> tuple[list[list[float]], list[float]]:
         """:meth:`mass_matrix_and_bias` of one finite sample on Python floats, unchecked (the
-        simulator's per-step call: ``q``, ``qd`` of length n_joints). The planar path does it
-        in plain Python (~10x cheaper than numpy on one sample); the reference path through
-        numpy. M is symmetric with the reflected rotor inertia on its diagonal."""
-        if self._fast is None:
+        simulator's per-step call: ``q``, ``qd`` of length n_joints), in plain Python (~10x
+        cheaper than numpy on one sample): the planar path's formulas, or on Forbal-5
+        :class:`~forbal_core.dynamics_floats.SpatialFloats`; otherwise numpy. M is symmetric
+        with the reflected rotor inertia on its diagonal."""
+        if self._fast is not None:
+            Mf, bias_f = self._fast.mass_and_bias_floats(q, qd)
+        elif self._floats is not None:
+            Mf, bias_f = self._floats.mass_and_bias(q, qd)
+        else:
             M, bias = self.mass_matrix_and_bias(np.array(q), np.array(qd))
             return M.tolist(), bias.tolist()
-        Mf, bias_f = self._fast.mass_and_bias_floats(q, qd)
         for j, r in enumerate(self._reflected_l):
             Mf[j][j] += r
         return Mf, bias_f

@@ -154,6 +154,7 @@ class ArmPhysics:
             self._gains.append(Gains(p=c.p, i=c.i, d=c.d))
         self._pwm_limit = np.full(n, float(units.PWM_FULL))
         self._enabled = np.zeros(n, dtype=bool)
+        self._consts: tuple[list[float], ...] | None = None  # _run_floats' lists, built lazily
         self._integral = np.zeros(n)  # sum of e * h / T_d, tick periods
         self._goal_jump = np.zeros(n)  # goal change (ticks) not yet seen by the D term
         self._refresh_constants()
@@ -193,6 +194,7 @@ class ArmPhysics:
         # End-of-step PWM is linear in the new velocity v': pwm = pwm0 - a v', with
         # a = (kp h + kd T_d) dgt (q' = q + h v'); the DC-motor line adds -dg v' / w0 to duty.
         self._a_pwm = (kp * self.step_s + kd * td) * self._dgt
+        self._consts = None
 
     def gains(self, joint: str) -> Gains:
         """The register gains in use for ``joint``."""
@@ -216,6 +218,7 @@ class ArmPhysics:
                 where=joint,
             )
         self._pwm_limit[self._index(joint)] = float(pwm_raw)
+        self._consts = None
 
     def set_counter_masses(self, counter_masses: CounterMasses) -> None:
         """Choose the counter-mass configuration (the arm keeps its state).
@@ -284,6 +287,7 @@ class ArmPhysics:
             self._integral[on] = 0.0
             self._goal_jump[on] = 0.0
         self._enabled = mask
+        self._consts = None
 
     def displace(self, q_rad: ArrayLike) -> None:
         """Move the arm to ``q_rad`` (projected into the limits) and stop it: a hand-guide drag.
@@ -326,6 +330,7 @@ class ArmPhysics:
                 f"external torque must be {self._n} finite values", value=tau.tolist()
             )
         self._tau_ext = tau.copy()
+        self._consts = None
 
     # ------------------------------------------------------------------------------ stepping
     @property
@@ -410,22 +415,15 @@ class ArmPhysics:
         step, and the per-step outputs (torques, duty, acceleration) are kept of the last step
         only."""
         h, n, every = self.step_s, self._n, self._every
+        if self._consts is None:
+            self._consts = self._float_constants()
+        t0, dgt, kp, kd_td, ki, a_pwm, L, gain, emf, visc, lam, tau_ext, lo, hi = self._consts
+        servo = (a_pwm, L, gain, emf)
+        en = self._enabled.tolist()
         q, v = self._q.tolist(), self._qd.tolist()
         goal_ticks, jump = self._goal_ticks.tolist(), self._goal_jump.tolist()
-        t0, dgt = self._t0.tolist(), self._dgt.tolist()
-        kp, kd_td, ki = self._kp.tolist(), self._kd_td.tolist(), self._ki.tolist()
-        a_pwm, L = self._a_pwm.tolist(), self._pwm_limit.tolist()
-        en = self._enabled.tolist()
-        dg, stall, w0 = self._dg.tolist(), self._stall.tolist(), self._w0.tolist()
-        full = float(units.PWM_FULL)
-        gain = [dg[k] * stall[k] / full if en[k] else 0.0 for k in range(n)]
-        emf = [dg[k] ** 2 * stall[k] / w0[k] if en[k] else 0.0 for k in range(n)]
-        servo = (a_pwm, L, gain, emf)
-        visc = self._viscous.tolist()
-        lam = (h * self._coulomb).tolist()
-        tau_ext = self._tau_ext.tolist()
         integral, td, any_ki = self._integral.tolist(), self.derivative_time_base_s, self._any_ki
-        lo, hi, i11, i21 = self._lo.tolist(), self._hi.tolist(), self._i11, self._i21
+        i11, i21 = self._i11, self._i21
         s_lo, s_hi = float(self._s_lo), float(self._s_hi)
         model = self.model
         M = None if self._M is None else self._M.tolist()
@@ -434,7 +432,9 @@ class ArmPhysics:
         pwm0, f, tau, v_prev = [0.0] * n, [0.0] * n, [0.0] * n, v
         for _ in range(steps):
             # Held M, extrapolated h: _dynamics.
-            if M is not None and q == at_q and v == at_v:
+            idle = M is not None and q == at_q and v == at_v
+            kicked = any(jump)
+            if idle:
                 bias_now = bias
             else:
                 if M is None or age >= every:
@@ -479,6 +479,12 @@ class ArmPhysics:
                 q_new, v_new = q_a.tolist(), v_a.tolist()
                 M, bias, slope, age = None, [0.0] * n, [0.0] * n, 0  # as _invalidate
                 at_q = at_v = [float("nan")] * n
+            else:
+                # At rest with nothing changing (held dynamics, no goal step, no integral),
+                # every further step of this call repeats this one exactly: skip them.
+                if idle and not kicked and not any_ki and q_new == q and v_new == v:
+                    v_prev = v
+                    break
             v_prev, q, v = v, q_new, v_new
         self._steps += steps
         self._q, self._qd = np.array(q), np.array(v)
@@ -493,6 +499,26 @@ class ArmPhysics:
         duty = np.minimum(np.maximum(pwm0_a - self._a_pwm * v_a, -self._pwm_limit), self._pwm_limit)
         self._duty = np.where(self._enabled, duty / units.PWM_FULL, 0.0)
         self._qdd = (v_a - np.array(v_prev)) / h
+
+    def _float_constants(self) -> tuple[list[float], ...]:
+        """What :meth:`_run_floats` needs that changes only with a setting, as lists."""
+        n, h, full = self._n, self.step_s, float(units.PWM_FULL)
+        en = self._enabled.tolist()
+        dg, stall, w0 = self._dg.tolist(), self._stall.tolist(), self._w0.tolist()
+        gain = [dg[k] * stall[k] / full if en[k] else 0.0 for k in range(n)]
+        emf = [dg[k] ** 2 * stall[k] / w0[k] if en[k] else 0.0 for k in range(n)]
+        arrays = (self._t0, self._dgt, self._kp, self._kd_td, self._ki, self._a_pwm)
+        return (
+            *(x.tolist() for x in arrays),
+            self._pwm_limit.tolist(),
+            gain,
+            emf,
+            self._viscous.tolist(),
+            (h * self._coulomb).tolist(),
+            self._tau_ext.tolist(),
+            self._lo.tolist(),
+            self._hi.tolist(),
+        )
 
     def _hard_stops(self, q: Array, v: Array, M: Array) -> tuple[Array, Array]:
         """Inelastic stops: project q into the limits and remove the outward velocity along

@@ -7,6 +7,8 @@ the hard stops, with an integral term and with odd time slices.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ from forbal_core.drivers import step_floats, step_solver
 from forbal_core.drivers.base import Gains
 from forbal_core.drivers.physics import ArmPhysics
 from forbal_core.drivers.sim import SimDriver
-from forbal_core.dynamics import dynamics_model
+from forbal_core.dynamics import DynamicsModel, dynamics_model
 from forbal_core.paper_trajectories import paper_program
 from forbal_core.robot import Robot, load_robot
 from forbal_core.trajectory import Waypoints, plan
@@ -108,6 +110,24 @@ def test_falling_into_the_hard_stops_matches_the_reference(robots: dict[str, Rob
             _assert_same(ref, fast)
 
 
+def test_holding_a_goal_at_rest_matches_the_reference(robots: dict[str, Robot]) -> None:
+    # Torque on, unbalanced: the servos settle against gravity, then the arm rests and the
+    # float path skips the repeated steps; every 10 ms agrees, also across a new goal.
+    for name in ("forbal2", "forbal5"):
+        ref, fast = _pair(robots[name], counter_masses="none")
+        for arm in (ref, fast):
+            arm.set_torque(True)
+        for k in range(250):
+            if k == 150:
+                goal = ref.state().goal_rad + 0.01
+                ref.set_goal(goal)
+                fast.set_goal(goal)
+            ref.step(0.01)
+            fast.step(0.01)
+            _assert_same(ref, fast)
+        assert np.all(fast.state().qd_rad_s == 0.0)  # it did come to rest (the case skipped)
+
+
 def test_balanced_arm_is_bit_for_bit_still_in_both(robots: dict[str, Robot]) -> None:
     ref, fast = _pair(robots["forbal2"], counter_masses="theoretical", q0_rad=(0.2, 1.2))
     ref.step(1.0)
@@ -147,6 +167,22 @@ def test_planar_float_dynamics_equal_the_array_path(robots: dict[str, Robot]) ->
             M, bias = model.mass_matrix_and_bias(q, qd)
             M_f, bias_f = model.mass_matrix_and_bias_floats(q.tolist(), qd.tolist())
             np.testing.assert_allclose(np.array(M_f), M, rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(np.array(bias_f), bias, rtol=1e-12, atol=1e-12)
+
+
+def test_spatial_float_dynamics_equal_the_reference_path(robots: dict[str, Robot]) -> None:
+    robot = robots["forbal5"]
+    rng = np.random.default_rng(4)
+    for cm in ("none", "theoretical", "actual"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # the float path is not dropped at construction
+            model = DynamicsModel(robot, cm)
+        for _ in range(20):
+            q = rng.uniform(-1.0, 1.0, 5) * [3.0, 1.0, 1.0, 1.0, 3.0]
+            qd = rng.uniform(-4.0, 4.0, 5)
+            M, bias = model.mass_matrix_and_bias(q, qd)
+            M_f, bias_f = model.mass_matrix_and_bias_floats(q.tolist(), qd.tolist())
+            np.testing.assert_allclose(np.array(M_f), M, rtol=1e-12, atol=1e-14)
             np.testing.assert_allclose(np.array(bias_f), bias, rtol=1e-12, atol=1e-12)
 
 
