@@ -47,6 +47,7 @@ from forbal_core.robot import Robot
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 CounterMasses = str | dict[str, float] | None
+FloatMat = list[list[float]]
 
 #: Default re-evaluation period of M and h: every step where it is cheap (planar fast path).
 DYNAMICS_PERIOD_PLANAR_S = 0.001
@@ -239,6 +240,8 @@ class ArmPhysics:
         self._bias = np.zeros(self._n)
         self._bias_slope = np.zeros(self._n)  # per step, for the extrapolation
         self._age = 0
+        self._pieces: dict[tuple[float, ...], tuple[FloatMat, FloatMat | None]] = {}
+        self._A0: FloatMat | None = None
 
     def _index(self, joint: str) -> int:
         return joint_index(self.robot, joint)
@@ -417,6 +420,7 @@ class ArmPhysics:
         h, n, every = self.step_s, self._n, self._every
         if self._consts is None:
             self._consts = self._float_constants()
+            self._pieces, self._A0 = {}, None  # the servo lines are part of the step matrices
         t0, dgt, kp, kd_td, ki, a_pwm, L, gain, emf, visc, lam, tau_ext, lo, hi = self._consts
         servo = (a_pwm, L, gain, emf)
         en = self._enabled.tolist()
@@ -430,6 +434,7 @@ class ArmPhysics:
         bias, slope, age = self._bias.tolist(), self._bias_slope.tolist(), self._age
         at_q, at_v = self._at_q.tolist(), self._at_v.tolist()
         pwm0, f, tau, v_prev = [0.0] * n, [0.0] * n, [0.0] * n, v
+        pieces, A0 = self._pieces, self._A0  # step matrices of the held M (see solve_step)
         for _ in range(steps):
             # Held M, extrapolated h: _dynamics.
             idle = M is not None and q == at_q and v == at_v
@@ -445,6 +450,7 @@ class ArmPhysics:
                     else:
                         slope = [0.0] * n
                     M, bias, age = M_new, b_new, 0
+                    pieces, A0 = {}, None  # the step matrices of the previous M
                 bias_now = [bias[k] + slope[k] * age for k in range(n)] if every > 1 else bias
                 age += 1
             assert M is not None
@@ -454,15 +460,17 @@ class ArmPhysics:
             if any_ki:
                 integral = [integral[k] + e[k] * h / td if en[k] else 0.0 for k in range(n)]
                 pwm0 = [pwm0[k] + min(max(ki[k] * integral[k], -L[k]), L[k]) for k in range(n)]
-            A0 = [row.copy() for row in M]
+            if A0 is None:
+                A0 = [row.copy() for row in M]
+                for k in range(n):
+                    A0[k][k] += h * visc[k]
             b0 = [0.0] * n
             for k in range(n):
-                A0[k][k] += h * visc[k]
                 Mk, acc = M[k], 0.0
                 for j in range(n):
                     acc += Mk[j] * v[j]
                 b0[k] = acc + h * (tau_ext[k] - bias_now[k])
-            solved = step_floats.solve_step(A0, b0, h, lam, (pwm0, *servo), v)
+            solved = step_floats.solve_step(A0, b0, h, lam, (pwm0, *servo), v, cache=pieces)
             if solved is None:  # the reference's iterative fallbacks, on arrays
                 sl = ServoLine(*(np.array(x) for x in (pwm0, *servo)))
                 arrays = solve_step(np.array(A0), np.array(b0), h, np.array(lam), sl, np.array(v))
@@ -478,6 +486,7 @@ class ArmPhysics:
                 q_a, v_a = self._hard_stops(np.array(q_new), np.array(v_new), np.array(M))
                 q_new, v_new = q_a.tolist(), v_a.tolist()
                 M, bias, slope, age = None, [0.0] * n, [0.0] * n, 0  # as _invalidate
+                pieces, A0 = {}, None
                 at_q = at_v = [float("nan")] * n
             else:
                 # At rest with nothing changing (held dynamics, no goal step, no integral),
@@ -487,6 +496,7 @@ class ArmPhysics:
                     break
             v_prev, q, v = v, q_new, v_new
         self._steps += steps
+        self._pieces, self._A0 = pieces, A0
         self._q, self._qd = np.array(q), np.array(v)
         self._goal_jump = np.array(jump)
         self._integral = np.array(integral)

@@ -52,9 +52,10 @@ SIM_VOLTAGE_V = 12.0
 SIM_TEMPERATURE_C = 35.0
 
 #: Real-time mode: the most simulated time one call catches up, s. A few control periods: a
-#: catch-up costs CPU in proportion (about 0.5 s per simulated s in motion), so a long one makes
-#: the next cycle late too, and on a loaded machine the loop spiralled down to a few hertz
-#: (0.25 s recorded 38 of 301 slots of a run). Beyond it the simulated clock slips instead.
+#: catch-up costs CPU in proportion (0.1-0.2 s per simulated s in motion, docs/benchmarks.md;
+#: 0.5 s before the float integrator), so a long one makes the next cycle late too, and on a
+#: loaded machine the loop spiralled down to a few hertz (0.25 s recorded 38 of 301 slots of a
+#: run). Beyond it the simulated clock slips instead.
 DEFAULT_MAX_CATCHUP_S = 0.03
 
 

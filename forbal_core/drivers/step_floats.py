@@ -59,23 +59,62 @@ def spd_solve(A: Mat, b: Vec, idx: list[int] | None = None) -> Vec:
     return x
 
 
+def cholesky(A: Mat) -> Mat:
+    """Lower Cholesky factor of ``A`` (SPD), for :func:`factor_solve`."""
+    m = len(A)
+    L: Mat = [[0.0] * m for _ in range(m)]
+    for r in range(m):
+        Ar, Lr = A[r], L[r]
+        for c in range(r + 1):
+            Lc = L[c]
+            s = Ar[c]
+            for k in range(c):
+                s -= Lr[k] * Lc[k]
+            Lr[c] = sqrt(s) if r == c else s / Lc[c]
+    return L
+
+
+def factor_solve(A: Mat, L: Mat | None, b: Vec) -> Vec:
+    """Solve ``A x = b`` with the factor ``L = cholesky(A)`` (None: closed form, n <= 2)."""
+    if L is None:
+        return spd_solve(A, b)
+    m = len(b)
+    y = [0.0] * m
+    for r in range(m):
+        Lr = L[r]
+        s = b[r]
+        for k in range(r):
+            s -= Lr[k] * y[k]
+        y[r] = s / Lr[r]
+    x = [0.0] * m
+    for r in range(m - 1, -1, -1):
+        s = y[r]
+        for k in range(r + 1, m):
+            s -= L[k][r] * x[k]
+        x[r] = s / L[r][r]
+    return x
+
+
 def _sign(x: float) -> float:
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
-def coulomb_solve(A: Mat, b: Vec, limit: Vec) -> tuple[Vec, Vec] | None:
+def coulomb_solve(A: Mat, b: Vec, limit: Vec, L: Mat | None = None) -> tuple[Vec, Vec] | None:
     """:func:`forbal_core.drivers.step_solver.coulomb_solve` on floats; None where the
-    reference would need its projected Gauss-Seidel fallback."""
+    reference would need its projected Gauss-Seidel fallback. ``L``: ``cholesky(A)`` if known
+    (None: factor here when n > 2)."""
     n = len(b)
+    if L is None and n > 2:
+        L = cholesky(A)
     if not any(lk > 0.0 for lk in limit):
-        return spd_solve(A, b), [0.0] * n
+        return factor_solve(A, L, b), [0.0] * n
     if all(abs(bk) <= lk for bk, lk in zip(b, limit, strict=True)):
         return [0.0] * n, [-bk for bk in b]
-    v_free = spd_solve(A, b)
+    v_free = factor_solve(A, L, b)
     sign = [_sign(x) for x in v_free]
     if all(s != 0.0 for s in sign):
         f = [-lk * s for lk, s in zip(limit, sign, strict=True)]
-        v = spd_solve(A, [bk + fk for bk, fk in zip(b, f, strict=True)])
+        v = factor_solve(A, L, [bk + fk for bk, fk in zip(b, f, strict=True)])
         if all(vk * s > 0.0 for vk, s in zip(v, sign, strict=True)):
             return v, f
     return _active_set(A, b, limit, sign)
@@ -120,6 +159,7 @@ def solve_step(
     servo: tuple[Vec, Vec, Vec, Vec, Vec],
     guess: Vec,
     passes: int = 8,
+    cache: dict[tuple[float, ...], tuple[Mat, Mat | None]] | None = None,
 ) -> tuple[Vec, Vec, Vec] | None:
     """:func:`forbal_core.drivers.step_solver.newton_pieces` on floats: ``(x, f, tau)`` of
     ``A0 x = b0 + h tau(x) + f``, or None when the pieces do not settle (or a friction solve
@@ -127,7 +167,9 @@ def solve_step(
     :func:`~forbal_core.drivers.step_solver.solve_step`.
 
     ``servo`` is the :class:`~forbal_core.drivers.step_solver.ServoLine` as lists
-    ``(pwm0, a, limit, gain, emf)``.
+    ``(pwm0, a, limit, gain, emf)``. ``cache``: the caller's store of the matrix of each
+    saturation state and its factor, valid while ``A0`` and the servo's ``a``, ``gain`` and
+    ``emf`` stay the same (a held mass matrix): the same numbers, not refactored every step.
     """
     pwm0, a, lim_pwm, gain, emf = servo
     n = len(b0)
@@ -137,10 +179,17 @@ def solve_step(
             gain[k] * sat[k] * lim_pwm[k] if sat[k] != 0.0 else gain[k] * pwm0[k] for k in range(n)
         ]
         t1 = [emf[k] if sat[k] != 0.0 else gain[k] * a[k] + emf[k] for k in range(n)]
-        A = [row.copy() for row in A0]
-        for k in range(n):
-            A[k][k] += h * t1[k]
-        solved = coulomb_solve(A, [b0[k] + h * t0[k] for k in range(n)], lam)
+        key = tuple(sat)
+        held = None if cache is None else cache.get(key)
+        if held is None:
+            A = [row.copy() for row in A0]
+            for k in range(n):
+                A[k][k] += h * t1[k]
+            held = (A, cholesky(A) if n > 2 else None)
+            if cache is not None:
+                cache[key] = held
+        A, L = held
+        solved = coulomb_solve(A, [b0[k] + h * t0[k] for k in range(n)], lam, L)
         if solved is None:
             return None
         x, f = solved
