@@ -39,9 +39,23 @@ def _mv(R: M3, x: V3) -> V3:
 
 
 def _mm(A: M3, B: M3) -> M3:
-    cols = [(B[0][j], B[1][j], B[2][j]) for j in range(3)]
-    return tuple(  # type: ignore[return-value]
-        tuple(r[0] * c[0] + r[1] * c[1] + r[2] * c[2] for c in cols) for r in A
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    return (
+        (
+            A[0][0] * b00 + A[0][1] * b10 + A[0][2] * b20,
+            A[0][0] * b01 + A[0][1] * b11 + A[0][2] * b21,
+            A[0][0] * b02 + A[0][1] * b12 + A[0][2] * b22,
+        ),
+        (
+            A[1][0] * b00 + A[1][1] * b10 + A[1][2] * b20,
+            A[1][0] * b01 + A[1][1] * b11 + A[1][2] * b21,
+            A[1][0] * b02 + A[1][1] * b12 + A[1][2] * b22,
+        ),
+        (
+            A[2][0] * b00 + A[2][1] * b10 + A[2][2] * b20,
+            A[2][0] * b01 + A[2][1] * b11 + A[2][2] * b21,
+            A[2][0] * b02 + A[2][1] * b12 + A[2][2] * b22,
+        ),
     )
 
 
@@ -183,12 +197,14 @@ class SpatialFloats:
             force = _scale(m, (a_c[0] - self.g[0], a_c[1] - self.g[1], a_c[2] - self.g[2]))
             Jv = [_add(v, _cross(wj, c)) for v, wj in zip(vs[1:], ws[1:], strict=True)]
             Jw = ws[1:]
-            IJw = [_mv(Io, x) for x in Jw]
-            for j in range(n):
+            # Joints that do not move this body have exactly zero columns: skip them.
+            act = [j for j in range(n) if any(Jv[j]) or any(Jw[j])]
+            IJw = {k: _mv(Io, Jw[k]) for k in act}
+            for i, j in enumerate(act):
                 bias[j] += _dot(Jv[j], force) + _dot(Jw[j], N)
-                Mj = M[j]
-                for k in range(j, n):
-                    Mj[k] += m * _dot(Jv[j], Jv[k]) + _dot(Jw[j], IJw[k])
+                Mj, Jvj, Jwj = M[j], Jv[j], Jw[j]
+                for k in act[i:]:
+                    Mj[k] += m * _dot(Jvj, Jv[k]) + _dot(Jwj, IJw[k])
         for j in range(n):
             for k in range(j + 1, n):
                 M[k][j] = M[j][k]
