@@ -37,6 +37,7 @@ from frontend.plots import PLOT_POINTS, PLOT_RATE_HZ, LiveBuffer
 from frontend.scene import ArmDrawing, Trail, WorkspaceDrawing, add_floor
 from frontend.session import Session
 from frontend.waypoints import path_segments
+from frontend.wrench_arrows import MomentArrows
 
 log = logging.getLogger(__name__)
 
@@ -151,6 +152,7 @@ class ConsoleApp:
         )
         self._cm_drawn = cm
         self.trail = Trail(s, "/trail")
+        self.moment_arrows = MomentArrows(s)  # base reaction moment: measured and model
         self.run_path = s.add_line_segments(
             "/run_path", points=np.zeros((1, 2, 3)), colors=RUN_PATH_RGB, thickness=0.002
         )
@@ -179,6 +181,7 @@ class ConsoleApp:
                 self._cm_drawn = cm
                 self.arm.set_counter_masses(masses)
             moved = self.arm.update(q)
+            self.moment_arrows.update(snap)
             self.trail.add(joint_positions(self.robot, q)["p_e"])
             if self.robot.is_spatial:
                 self.workspace.set_azimuth(float(q[0]))

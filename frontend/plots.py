@@ -7,8 +7,9 @@ seconds). A paced thread of the app calls :meth:`LivePlots.push` for every brows
 ``[-window_s, 0]``.
 
 Charts: joint torques measured (solid) against model-predicted (dashed) per joint, N*m; base
-reaction moments Mx My Mz, N*m; base reaction forces Fx Fy Fz, N (the model wrench from the
-measured joint states, as the backend streams it).
+reaction moments Mx My Mz, N*m, and forces Fx Fy Fz, N: measured by the F/T sensor (solid,
+``wrench_measured``; the simulated sensor without hardware) against the model wrench from the
+measured joint states (dashed); a gap where the sensor delivered nothing.
 """
 
 from __future__ import annotations
@@ -53,7 +54,8 @@ class LiveBuffer:
     """The last ``window_s`` seconds of streamed states (thread-safe).
 
     Columns: ``t`` s; ``tau_measured`` and ``tau_model`` ``(n,)`` N*m; ``wrench`` ``(6,)``
-    (Fx, Fy, Fz N, Mx, My, Mz N*m).
+    (model: Fx, Fy, Fz N, Mx, My, Mz N*m); ``wrench_measured`` ``(6,)`` (F/T sensor, NaN
+    without one).
 
     Args:
         n_joints: Number of joints.
@@ -65,7 +67,7 @@ class LiveBuffer:
         self.n = n_joints
         self.window_s = window_s
         self._cap = capacity
-        self._data = np.full((capacity, 1 + 2 * n_joints + 6), np.nan)
+        self._data = np.full((capacity, 1 + 2 * n_joints + 12), np.nan)
         self._count = 0  # samples written since start
         self._last_seq = -1
         self._lock = threading.Lock()
@@ -84,12 +86,14 @@ class LiveBuffer:
         if seq < self._last_seq:  # sequence numbers only grow: a new backend, start over
             self.clear()
         w = snap.get("wrench") or {}
+        wm = snap.get("wrench_measured") or {}
         n = self.n
-        row = np.empty(1 + 2 * n + 6)
+        row = np.empty(1 + 2 * n + 12)
         row[0] = _f(snap.get("t"))
         row[1 : 1 + n] = [_f(v) for v in (snap.get("tau_measured") or [None] * n)[:n]]
         row[1 + n : 1 + 2 * n] = [_f(v) for v in (snap.get("tau_model") or [None] * n)[:n]]
-        row[1 + 2 * n :] = [_f(w.get(k)) for k in (*WRENCH_FORCES, *WRENCH_MOMENTS)]
+        row[1 + 2 * n : 7 + 2 * n] = [_f(w.get(k)) for k in (*WRENCH_FORCES, *WRENCH_MOMENTS)]
+        row[7 + 2 * n :] = [_f(wm.get(k)) for k in (*WRENCH_FORCES, *WRENCH_MOMENTS)]
         with self._lock:
             self._data[self._count % self._cap] = row
             self._count += 1
@@ -103,7 +107,7 @@ class LiveBuffer:
             self._last_seq = -1
 
     def window(self, max_points: int | None = None) -> Array:
-        """Rows of the last ``window_s`` seconds, oldest first, ``(m, 1 + 2n + 6)``; time
+        """Rows of the last ``window_s`` seconds, oldest first, ``(m, 1 + 2n + 12)``; time
         column relative to the newest sample (s, <= 0).
 
         Args:
@@ -169,6 +173,19 @@ def torque_series(joint_names: Sequence[str]) -> list[uplot.Series]:
     return out
 
 
+def wrench_series(axes: Sequence[str]) -> list[uplot.Series]:
+    """Measured (solid) then model (dashed) series per axis."""
+    out = [
+        uplot.Series(label=f"{a} measured", stroke=c, width=1.5)
+        for a, c in zip(axes, AXIS_COLORS, strict=True)
+    ]
+    out += [
+        uplot.Series(label=f"{a} model", stroke=c, width=1.2, dash=(6, 4))
+        for a, c in zip(axes, AXIS_COLORS, strict=True)
+    ]
+    return out
+
+
 def still_picture(rows: Array) -> tuple[float, ...] | None:
     """What the charts show when every series is constant over the window: where the lines
     start (to 0.1 s; the axis start once the window is full) and the values; None while
@@ -211,20 +228,14 @@ class LivePlots:
         )
         self.moments = _chart(
             gui,
-            "Base reaction moments",
-            [
-                uplot.Series(label=a, stroke=c, width=1.5)
-                for a, c in zip(WRENCH_MOMENTS, AXIS_COLORS, strict=True)
-            ],
+            "Base reaction moments: measured vs model",
+            wrench_series(WRENCH_MOMENTS),
             "moment (N·m)",
         )
         self.forces = _chart(
             gui,
-            "Base reaction forces",
-            [
-                uplot.Series(label=a, stroke=c, width=1.5)
-                for a, c in zip(WRENCH_FORCES, AXIS_COLORS, strict=True)
-            ],
+            "Base reaction forces: measured vs model",
+            wrench_series(WRENCH_FORCES),
             "force (N)",
         )
         self.updates = 0
@@ -243,8 +254,9 @@ class LivePlots:
         cols = [np.ascontiguousarray(rows[:, k]) for k in range(rows.shape[1])]
         t = cols[0]
         self.torques.data = (t, *cols[1 : 1 + 2 * n])
-        self.forces.data = (t, *cols[1 + 2 * n : 4 + 2 * n])
-        self.moments.data = (t, *cols[4 + 2 * n : 7 + 2 * n])
+        model, meas = 1 + 2 * n, 7 + 2 * n
+        self.forces.data = (t, *cols[meas : meas + 3], *cols[model : model + 3])
+        self.moments.data = (t, *cols[meas + 3 : meas + 6], *cols[model + 3 : model + 6])
         self.updates += 1
 
 

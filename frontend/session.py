@@ -23,6 +23,7 @@ import viser
 from frontend.client import BackendClient, BackendError
 from frontend.draft import ProgramDraft
 from frontend.panels.balance import BalancePanel
+from frontend.panels.ft import FtPanel
 from frontend.panels.jog import JogPanel
 from frontend.panels.program import ProgramPanel
 from frontend.panels.results import ResultsPanel
@@ -96,6 +97,8 @@ class Session:
             self.run = RunPanel(self, gui)
         with tabs.add_tab("Results"):
             self.results = ResultsPanel(self, gui)
+        with tabs.add_tab("Sensor"):
+            self.ft = FtPanel(self, gui)
         panel = gui.add_panel()
         with panel.add_tab("Live plots"):
             self.plots = LivePlots(gui, self.robot.joint_names)
@@ -111,6 +114,7 @@ class Session:
             self.program,
             self.run,
             self.results,
+            self.ft,
             self.balance,
         )
 

@@ -18,6 +18,7 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
+from frontend.measured import MEASURED_ROWS, measured_or_model, measured_rows
 from frontend.panels import assign, fmt, md_table
 from frontend.panels.experiments import ExperimentsPanel
 from frontend.plots import JOINT_COLORS, overlay_chart
@@ -67,6 +68,7 @@ def summary_rows(summary: dict[str, Any], joints: list[str]) -> list[tuple[str, 
     ):
         for a, v in (summary.get(key) or {}).items():
             out.append((f"{label} {a} ({unit})", v))
+    out += measured_rows(summary)  # the F/T sensor's wrench beside the model's
     out.append(("tracking error mean (mm)", summary.get("task_error_mean_mm")))
     return out
 
@@ -90,7 +92,7 @@ class ResultsPanel:
             t = np.array([0.0, 1.0])
             self.cmp_m = overlay_chart(
                 gui,
-                "Base moment My: A vs B",
+                "Base moment My: A vs B (F/T sensor where recorded, else model)",
                 t,
                 [("A My", z, "#1f77b4", False), ("B My", z, "#d62728", True)],
                 y_label="moment (N·m)",
@@ -202,6 +204,7 @@ class ResultsPanel:
             "mean |M|": "moment_mean_abs_N_m",
             "max |M|": "moment_max_abs_N_m",
             "mean |F|": "force_mean_abs_N",
+            **{label: key for key, label, _ in MEASURED_ROWS},
         }
         for prefix, key in keys.items():
             if label.startswith(prefix + " "):
@@ -225,7 +228,8 @@ class ResultsPanel:
         def on_grid(tt: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
             return np.interp(t, tt, y, left=np.nan, right=np.nan)
 
-        self.cmp_m.data = (t, on_grid(ta, A["My_N_m"]), on_grid(tb, B["My_N_m"]))
+        my_a, my_b = measured_or_model(A, "My"), measured_or_model(B, "My")
+        self.cmp_m.data = (t, on_grid(ta, my_a), on_grid(tb, my_b))
         tau_a = [on_grid(ta, A[f"tau_meas_{j}_N_m"]) for j in joints]
         tau_b = [on_grid(tb, B[f"tau_meas_{j}_N_m"]) for j in joints]
         self.cmp_tau.data = (t, *tau_a, *tau_b)

@@ -78,16 +78,19 @@ def test_live_buffer_keeps_the_last_window_in_order() -> None:
                 "tau_measured": [k, -k],
                 "tau_model": [2 * k, None],
                 "wrench": {"Fx": 1.0, "My": float(k)},
+                "wrench_measured": {"My": float(k) + 0.5},
             }
         )
         buf.append({"seq": k, "t": t})  # a repeated seq is ignored
     rows = buf.window()
-    assert rows.shape[1] == 1 + 4 + 6
+    assert rows.shape[1] == 1 + 4 + 12
     assert rows[-1, 0] == 0.0 and np.all(np.diff(rows[:, 0]) > 0)  # relative time, increasing
     assert rows[0, 0] >= -1.0
     assert np.array_equal(rows[:, 1], np.arange(200 - len(rows), 200))  # tau_measured q11
     assert np.isnan(rows[:, 4]).all()  # null model torque -> NaN
     assert np.array_equal(rows[:, 9], rows[:, 1])  # My column
+    assert np.array_equal(rows[:, 15], rows[:, 1] + 0.5)  # measured My
+    assert np.isnan(rows[:, 11]).all()  # measured Fx missing -> NaN
     buf.append({"seq": 3, "t": 0.0})  # the backend restarted: the buffer starts over
     assert buf.window().shape[0] == 1
 
