@@ -9,8 +9,9 @@ Forbal-2 (paper trajectory 4) and Forbal-5 (paper trajectory 3), unbalanced, in 
 
 Each case runs with the default integrator (``ArmPhysics``: plain floats, ``step_floats``) and
 with the reference integrator (``reference=True``: numpy, ``step_solver``), interleaved in the
-same process, so the ratio holds under whatever load the machine has; the load average is
-printed before and after. Run: ``nice -n 19 .venv/bin/python bench/bench_sim.py``.
+same process, best of ``REPEAT`` runs each (the least disturbed one), so the ratio holds under
+whatever load the machine has; the load average is printed before and after.
+Run: ``nice -n 19 .venv/bin/python bench/bench_sim.py``.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from forbal_core.trajectory import Waypoints, plan
 
 CASES = (("forbal2", 4), ("forbal5", 3))
 REST_S = 5.0
+REPEAT = 3
 
 
 def goals(robot_name: str, trajectory: int, case: str) -> np.ndarray:
@@ -72,8 +74,11 @@ def main() -> None:
         for case in ("rest", "trajectory"):
             q_goal = goals(robot, traj, case)
             measure(robot, q_goal[:20], reference=False)  # warm caches (dynamics model)
-            sim_s, cpu_fast = measure(robot, q_goal, reference=False)
-            _, cpu_ref = measure(robot, q_goal, reference=True)
+            cpu_fast = cpu_ref = float("inf")
+            for _ in range(REPEAT):
+                sim_s, cpu = measure(robot, q_goal, reference=False)
+                cpu_fast = min(cpu_fast, cpu)
+                cpu_ref = min(cpu_ref, measure(robot, q_goal, reference=True)[1])
             fast, ref = sim_s / cpu_fast, sim_s / cpu_ref
             print(f"{robot:8s} {case:>10s} {sim_s:6.2f} {fast:11.1f} {ref:9.1f} {fast / ref:6.2f}")
     load1 = os.getloadavg()
