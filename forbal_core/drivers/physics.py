@@ -235,6 +235,7 @@ class ArmPhysics:
         """Forget the held M and h (after a jump in the state or the model)."""
         self._wrench: Array | None = None  # base_wrench() of the present state, once computed
         self._wrench_step = -1
+        self._wrench_key: bytes | None = None  # the state (q, qd, qdd) it was computed for
         self._M: Array | None = None
         self._at_q = self._at_v = np.full(self._n, np.nan)
         self._bias = np.zeros(self._n)
@@ -576,8 +577,13 @@ class ArmPhysics:
         (``Fx, Fy, Fz, Mx, My, Mz``): the physical arm's own model (its counter masses) at the
         present state and the last step's acceleration, what a sensor under the base measures."""
         if self._wrench is None or self._wrench_step != self._steps:
-            res = self.model.inverse_dynamics(self._q, self._qd, self._qdd)
-            self._wrench = np.asarray(res.wrench, dtype=float)
+            # At rest the steps repeat the same state: a sensor polling 200 times a second
+            # then costs no inverse dynamics at all.
+            key = np.concatenate([self._q, self._qd, self._qdd]).tobytes()
+            if self._wrench is None or key != self._wrench_key:
+                res = self.model.inverse_dynamics(self._q, self._qd, self._qdd)
+                self._wrench = np.asarray(res.wrench, dtype=float)
+                self._wrench_key = key
             self._wrench_step = self._steps
         return self._wrench.copy()
 

@@ -220,3 +220,23 @@ def test_no_sensor_at_all_is_a_recorded_fault_not_a_crash(tmp_path: Path) -> Non
     with pytest.raises(FtCalibrationError):
         feed.calibrate(1, window_s=0.2)
     feed.stop()
+
+
+def test_the_simulated_load_is_the_state_s_inverse_dynamics_at_rest_and_after_a_change() -> None:
+    # ArmPhysics.base_wrench keeps its value while the state repeats (an arm at rest): it must
+    # still be the inverse dynamics of that state, and follow a change of the counter masses.
+    driver = SimDriver(ROBOT, counter_masses="none", realtime=False)
+    driver.connect()
+    driver.set_torque(True)
+    ph = driver.physics
+    for _ in range(3):
+        driver.advance(0.5)
+        w = ph.base_wrench()
+        ref = ph.model.inverse_dynamics(ph._q, ph._qd, ph._qdd).wrench
+        np.testing.assert_array_equal(w, np.asarray(ref, dtype=float))
+    driver.set_counter_masses("theoretical")
+    driver.advance(0.01)
+    heavier = ph.base_wrench()
+    ref = ph.model.inverse_dynamics(ph._q, ph._qd, ph._qdd).wrench
+    np.testing.assert_array_equal(heavier, np.asarray(ref, dtype=float))
+    assert heavier[2] < w[2] - 1.0  # the counter masses weigh on Fz
