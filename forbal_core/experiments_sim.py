@@ -153,16 +153,18 @@ class OfflineSimExecutor:
         tau_sum = np.zeros(n)
         steps = 0
 
-        def step() -> None:
+        def advance(k: int) -> None:
+            """k physics steps: the motor torque summed over each, the state logged at the
+            sensor rate (one traced call, not k driver calls)."""
             nonlocal steps
-            drv.advance(cal.step_s)
-            steps += 1
-            ps = drv.physics.state()
-            tau_sum[:] += ps.tau_motor_N_m
-            if steps % per_sensor == 0:
-                log_t.append(steps * cal.step_s)
-                log_q.append(ps.q_rad)
-                log_qd.append(ps.qd_rad_s)
+            q_t, qd_t, tau_t = drv.physics.step_traced(k)
+            for j in range(k):
+                tau_sum[:] += tau_t[j]  # one step at a time: the same sums as per-step reads
+                if (steps + j + 1) % per_sensor == 0:
+                    log_t.append((steps + j + 1) * cal.step_s)
+                    log_q.append(q_t[j])
+                    log_qd.append(qd_t[j])
+            steps += k
 
         drv.connect()
         try:
@@ -172,10 +174,9 @@ class OfflineSimExecutor:
             log_t.append(0.0)
             log_q.append(ps.q_rad)
             log_qd.append(ps.qd_rad_s)
-            for i in range(settle):
-                if i % per_period == 0:
-                    tau_sum[:] = 0.0  # the first reading averages the last settle period only
-                step()
+            for _ in range(settle // per_period):
+                tau_sum[:] = 0.0  # the first reading averages the last settle period only
+                advance(per_period)
             for k in range(m):
                 st = drv.read_state()
                 t_ctrl[k] = steps * cal.step_s
@@ -186,8 +187,7 @@ class OfflineSimExecutor:
                     tau[k] = self._quantised(robot, tau_sum / per_period)
                 tau_sum[:] = 0.0
                 sent[k] = drv.write_goal(q_goal[k])
-                for _ in range(per_period):
-                    step()
+                advance(per_period)
         finally:
             drv.close()
 

@@ -413,11 +413,34 @@ class ArmPhysics:
         self._q, self._qd = q_new, v_new
         self._steps += 1
 
-    def _run_floats(self, steps: int) -> None:
+    def step_traced(self, n_steps: int) -> tuple[Array, Array, Array]:
+        """Advance by ``n_steps`` internal steps (a pending remainder of :meth:`step` stays);
+        returns ``(q_rad, qd_rad_s, tau_motor_N_m)`` after each step, ``(n_steps, n)`` each.
+
+        The same steps as calling ``step(step_s)`` ``n_steps`` times and reading
+        :meth:`state` after each, without the per-call cost (batch studies that average the
+        torque over every step or log every millisecond).
+        """
+        if n_steps < 0:
+            raise DriverError(f"n_steps {n_steps} must be >= 0", value=n_steps, allowed=">= 0")
+        rows: list[tuple[list[float], list[float], list[float]]] = []
+        if self.reference:
+            for _ in range(n_steps):
+                self._step_once()
+                rows.append((self._q.tolist(), self._qd.tolist(), self._tau_motor.tolist()))
+        elif n_steps > 0:
+            self._run_floats(n_steps, trace=rows)
+        shape = (n_steps, self._n)
+        q, qd, tau = (np.array([r[i] for r in rows]).reshape(shape) for i in range(3))
+        return q, qd, tau
+
+    def _run_floats(
+        self, steps: int, *, trace: list[tuple[list[float], list[float], list[float]]] | None = None
+    ) -> None:
         """``steps`` of :meth:`_step_once` on Python floats (same operations, same order of the
         decisions; see :mod:`.step_floats`): the state goes to lists once per call, not per
         step, and the per-step outputs (torques, duty, acceleration) are kept of the last step
-        only."""
+        only (``trace``: the state and motor torque of every step are appended to it)."""
         h, n, every = self.step_s, self._n, self._every
         if self._consts is None:
             self._consts = self._float_constants()
@@ -436,7 +459,7 @@ class ArmPhysics:
         at_q, at_v = self._at_q.tolist(), self._at_v.tolist()
         pwm0, f, tau, v_prev = [0.0] * n, [0.0] * n, [0.0] * n, v
         pieces, A0 = self._pieces, self._A0  # step matrices of the held M (see solve_step)
-        for _ in range(steps):
+        for i in range(steps):
             # Held M, extrapolated h: _dynamics.
             idle = M is not None and q == at_q and v == at_v
             kicked = any(jump)
@@ -489,12 +512,16 @@ class ArmPhysics:
                 M, bias, slope, age = None, [0.0] * n, [0.0] * n, 0  # as _invalidate
                 pieces, A0 = {}, None
                 at_q = at_v = [float("nan")] * n
-            else:
-                # At rest with nothing changing (held dynamics, no goal step, no integral),
-                # every further step of this call repeats this one exactly: skip them.
-                if idle and not kicked and not any_ki and q_new == q and v_new == v:
-                    v_prev = v
-                    break
+                idle = False
+            if trace is not None:
+                trace.append((q_new, v_new, tau))
+            # At rest with nothing changing (held dynamics, no goal step, no integral), every
+            # further step of this call repeats this one exactly: skip them.
+            if idle and not kicked and not any_ki and q_new == q and v_new == v:
+                v_prev = v
+                if trace is not None:
+                    trace.extend([(q_new, v_new, tau)] * (steps - i - 1))
+                break
             v_prev, q, v = v, q_new, v_new
         self._steps += steps
         self._pieces, self._A0 = pieces, A0

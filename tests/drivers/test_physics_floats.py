@@ -156,6 +156,28 @@ def test_integral_term_odd_slices_and_goal_steps_match_the_reference(
         _assert_same(ref, fast)
 
 
+@pytest.mark.parametrize("reference", [False, True])
+def test_step_traced_is_step_by_step(robots: dict[str, Robot], reference: bool) -> None:
+    robot = robots["forbal2"]
+    a = ArmPhysics(robot, counter_masses="none", reference=reference)
+    b = ArmPhysics(robot, counter_masses="none", reference=reference)
+    for arm in (a, b):
+        arm.set_torque(True)
+    goal = a.state().goal_rad + np.array([0.2, -0.1])
+    a.set_goal(goal)
+    b.set_goal(goal)
+    q, qd, tau = a.step_traced(400)  # moving, then at rest (the float path skips there)
+    assert q.shape == qd.shape == tau.shape == (400, 2)
+    for k in range(400):
+        b.step(b.step_s)
+        s = b.state()
+        np.testing.assert_array_equal(q[k], s.q_rad)
+        np.testing.assert_array_equal(qd[k], s.qd_rad_s)
+        np.testing.assert_array_equal(tau[k], s.tau_motor_N_m)
+    _assert_same(b, a)
+    assert a.step_traced(0)[0].shape == (0, 2)
+
+
 def test_planar_float_dynamics_equal_the_array_path(robots: dict[str, Robot]) -> None:
     robot = robots["forbal2"]
     rng = np.random.default_rng(3)
