@@ -11,19 +11,24 @@ Each case runs with the default integrator (``ArmPhysics``: plain floats, ``step
 with the reference integrator (``reference=True``: numpy, ``step_solver``), interleaved in the
 same process, best of ``REPEAT`` runs each (the least disturbed one), so the ratio holds under
 whatever load the machine has; the load average is printed before and after.
-Run: ``nice -n 19 .venv/bin/python bench/bench_sim.py``.
+Then one run in ten of the paper's study (``forbal experiment --paper``) through the offline
+executor, with each integrator. Run: ``nice -n 19 .venv/bin/python bench/bench_sim.py``.
 """
 
 from __future__ import annotations
 
 import datetime
+import functools
 import os
 import platform
 import time
 
 import numpy as np
 
+from forbal_core import experiments_sim
 from forbal_core.drivers.sim import SimDriver
+from forbal_core.experiments import plan_experiment
+from forbal_core.experiments_spec import paper_experiment
 from forbal_core.paper_trajectories import paper_program
 from forbal_core.robot import load_robot
 from forbal_core.trajectory import Waypoints, plan
@@ -62,6 +67,22 @@ def measure(robot_name: str, q_goal: np.ndarray, *, reference: bool) -> tuple[fl
     return len(q_goal) * 0.01, cpu
 
 
+def measure_study(*, reference: bool) -> tuple[int, float]:
+    """(runs, CPU s per run) of one run in ten of the paper's study on the offline executor."""
+    runs = plan_experiment(paper_experiment()).runs[::10]
+    executor = experiments_sim.OfflineSimExecutor()
+    original = experiments_sim.SimDriver
+    if reference:  # the same executor driving the reference integrator
+        experiments_sim.SimDriver = functools.partial(SimDriver, reference=True)  # type: ignore[misc]
+    try:
+        cpu = time.process_time()
+        for run in runs:
+            executor.execute(run)
+        return len(runs), (time.process_time() - cpu) / len(runs)
+    finally:
+        experiments_sim.SimDriver = original  # type: ignore[misc]
+
+
 def main() -> None:
     load0 = os.getloadavg()
     print(f"# bench_sim  {datetime.date.today()}  {platform.machine()}  {os.cpu_count()} cores")
@@ -81,6 +102,12 @@ def main() -> None:
                 cpu_ref = min(cpu_ref, measure(robot, q_goal, reference=True)[1])
             fast, ref = sim_s / cpu_fast, sim_s / cpu_ref
             print(f"{robot:8s} {case:>10s} {sim_s:6.2f} {fast:11.1f} {ref:9.1f} {fast / ref:6.2f}")
+    n_runs, fast = measure_study(reference=False)
+    _, ref = measure_study(reference=True)
+    print(
+        f"paper study, {n_runs} of its runs: {fast:.2f} CPU s per run, reference {ref:.2f} "
+        f"(ratio {ref / fast:.2f})"
+    )
     load1 = os.getloadavg()
     print(f"# load average after: {load1[0]:.1f} {load1[1]:.1f} {load1[2]:.1f}")
 
