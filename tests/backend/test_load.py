@@ -4,7 +4,7 @@ a stalled viewer is served latest-value-wins: when it reads again, it jumps to c
 instead of replaying a backlog.
 
 The loop's rate under this load is a figure, not a pass mark (it depends on what else the machine
-runs): ``bench/bench_api.py`` measures it against an idle run, and this test prints what it saw."""
+runs): ``bench/bench_api.py`` measures it, and this test prints what it saw."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ import json
 import statistics
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 import httpx
@@ -78,18 +77,13 @@ def _jogger(
         time.sleep(0.1)
 
 
-def test_fifty_viewers_and_a_controller(
-    live_server: LiveServer, server_factory: Callable[..., LiveServer]
-) -> None:
-    # A second, idle server is the control group: it shares the machine's load (other
-    # processes, the 50 clients in this process), but has no viewers and no controller.
-    idle = server_factory()
+def test_fifty_viewers_and_a_controller(live_server: LiveServer) -> None:
     target = live_server.state()["loop"]["rate_target_hz"]
     loop_rates: dict[str, list[float]] = {}
     stop_sampling = threading.Event()
     sampler = threading.Thread(
         target=_sample_rates,
-        args=({"loaded": live_server, "idle": idle}, stop_sampling, loop_rates),
+        args=({"loaded": live_server}, stop_sampling, loop_rates),
     )
     url = live_server.ws_url + f"/ws/state?rate_hz={VIEWER_RATE_HZ:g}"
     results: list[dict[str, Any]] = [{} for _ in range(VIEWERS)]
@@ -139,20 +133,19 @@ def test_fifty_viewers_and_a_controller(
             if t.is_alive():
                 t.join(10)
     loaded = statistics.median(loop_rates["loaded"])
-    control = statistics.median(loop_rates["idle"])
     seen = [x for r in results for x in r.get("rates", [])]  # as the viewers saw it
     jog_p50_ms = statistics.median(latencies) if latencies else float("nan")
     print(
         f"\nloop rate: target {target:g} Hz, with {VIEWERS} viewers {loaded:.1f} Hz (min "
-        f"{min(loop_rates['loaded']):.1f}, viewers saw {statistics.median(seen):.1f}), idle "
-        f"server meanwhile {control:.1f} Hz; jog latency p50 {jog_p50_ms:.1f}"
+        f"{min(loop_rates['loaded']):.1f}, viewers saw {statistics.median(seen):.1f}); "
+        f"jog latency p50 {jog_p50_ms:.1f}"
         f" ms; stalled viewer {stalled_seq}"
     )
     # Every viewer kept receiving to the end, never more than it asked for.
     rates_rx = [r["rate"] for r in results]
     assert min(r["n"] for r in results) > 0, rates_rx
     assert max(rates_rx) <= 1.05 * VIEWER_RATE_HZ, rates_rx
-    assert all(r["last_seq"] >= stalled_seq["now"] for r in results), "a viewer stopped receiving"
+    assert all(r.get("last_seq", -1) >= stalled_seq["now"] for r in results), "a viewer stopped"
     # The controller was served all along: every jog answered 200, to the end.
     assert answers, "no jog was answered"
     assert all(status == 200 for _, status in answers), [s for _, s in answers if s != 200]
