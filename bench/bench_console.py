@@ -4,6 +4,8 @@ update rate (and, with ``--screenshots DIR``, the README screenshots).
 Starts a real backend (simulated arm) and the console as subprocesses, opens the console in
 Debian's Chromium (software WebGL) with an init script that counts, in the page:
 
+* **page frames**: every animation frame of the page (``requestAnimationFrame``): the page's
+  frame rate, which falls when its main thread is busy (messages, React, WebGL);
 * **arm frames**: animation frames in which WebGL drew anything (viser renders on demand, so at
   rest only its ~1 Hz heartbeat draws; while the arm moves every new pose is a frame);
 * **state updates on screen**: the Status tab's ``drawn state: seq N`` text, which the console
@@ -36,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 from websockets.sync.client import connect as ws_connect
 
 from forbal_core.paper_trajectories import paper_program
@@ -56,7 +59,7 @@ ARGS = [
 ]
 INIT_JS = r"""
 (() => {
-  const B = window.__bench = {draws: [], plots: {}, seqs: [], drew: false};
+  const B = window.__bench = {draws: [], rafs: [], plots: {}, seqs: [], drew: false};
   const now = () => performance.timeOrigin + performance.now();
   for (const C of [window.WebGLRenderingContext, window.WebGL2RenderingContext]) {
     if (!C) continue;
@@ -70,6 +73,7 @@ INIT_JS = r"""
   const dirty = new Set();
   const tick = () => {
     const t = now();
+    B.rafs.push(t);
     if (B.drew) { B.draws.push(t); B.drew = false; }
     for (const id of dirty) (B.plots[id] = B.plots[id] || []).push(t);
     dirty.clear();
@@ -202,11 +206,14 @@ def close_notices(page: Any) -> None:
 def window(page: Any, t0: float, t1: float) -> dict[str, Any]:
     b = page.evaluate("window.__bench")
     draws = [t for t in b["draws"] if t0 <= t <= t1]
+    rafs = [t for t in b["rafs"] if t0 <= t <= t1]
     plots = {k: [t for t in v if t0 <= t <= t1] for k, v in b["plots"].items()}
     seqs = [(s, t) for s, t in b["seqs"] if t0 <= t <= t1]
     dur = (t1 - t0) / 1000.0
     return {
         "arm_fps": len(draws) / dur,
+        "page_fps": len(rafs) / dur,
+        "frame_ms_p90": pct(list(np.diff(rafs)), 90) if len(rafs) > 2 else float("nan"),
         "state_updates_per_s": len(seqs) / dur,
         "plot_redraws_per_s": sorted(len(v) / dur for v in plots.values()),
         "seqs": seqs,
@@ -272,6 +279,11 @@ def measure(seconds: float, viewport: tuple[int, int], plot_rate_hz: float) -> N
         f"{seconds:g} s windows"
     )
     print(f"{'':34s}{'at rest':>12s}{'arm moving':>12s}")
+    print(f"{'page frames (1/s)':34s}{rest['page_fps']:12.1f}{moving['page_fps']:12.1f}")
+    print(
+        f"{'page frame interval p90 (ms)':34s}{rest['frame_ms_p90']:12.0f}"
+        f"{moving['frame_ms_p90']:12.0f}"
+    )
     print(f"{'arm frames drawn (1/s)':34s}{rest['arm_fps']:12.1f}{moving['arm_fps']:12.1f}")
     print(
         f"{'arm states on screen (1/s)':34s}{rest['state_updates_per_s']:12.1f}"

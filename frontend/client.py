@@ -214,7 +214,7 @@ class BackendClient:
     # -------------------------------------------------------------------------- control
     def control(self) -> Json:
         """``GET /api/control``: ``{held, holder: {client_name, ...} | null, ...}``."""
-        out: Json = self._json("GET", "/api/control")
+        out: Json = self._json("GET", "/api/control", timeout_s=2.0)  # polled at 4 Hz
         return out
 
     def acquire(self, *, takeover: bool = False) -> Json:
@@ -286,9 +286,11 @@ class BackendClient:
         out: Json = self._json("POST", "/api/torque", json_body={"enabled": bool(enabled)})
         return out
 
-    def estop(self) -> Json:
-        """``POST /api/estop`` (no lease needed)."""
-        out: Json = self._json("POST", "/api/estop", timeout_s=3.0)
+    def estop(self, *, by: str | None = None) -> Json:
+        """``POST /api/estop`` (no lease needed); ``by`` names who pressed it (every client's
+        state says so until reset)."""
+        body = {"by": by} if by else None
+        out: Json = self._json("POST", "/api/estop", json_body=body, timeout_s=3.0)
         return out
 
     def reset(self) -> Json:

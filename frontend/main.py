@@ -33,6 +33,7 @@ from forbal_core.robot_visual import Mesh
 from forbal_core.workspace import workspace_outline
 from frontend.client import BackendClient, BackendError, StateStream
 from frontend.draft import ProgramDraft
+from frontend.health import RunPace
 from frontend.plots import PLOT_POINTS, PLOT_RATE_HZ, LiveBuffer
 from frontend.scene import ArmDrawing, Trail, WorkspaceDrawing, add_floor
 from frontend.session import Session
@@ -41,7 +42,12 @@ from frontend.wrench_arrows import MomentArrows
 
 log = logging.getLogger(__name__)
 
-SCENE_RATE_HZ = 30.0
+#: Rate of the arm's pose updates, Hz. Every update makes the browser render the scene, which
+#: costs a software-WebGL browser tens of ms: 20 Hz keeps motion smooth and leaves the page
+#: time for its own work (docs/bench-console.md).
+SCENE_RATE_HZ = 20.0
+#: The drawn-state line is refreshed at most this often, Hz (a GUI update per tab).
+DRAWN_TEXT_RATE_HZ = 5.0
 PANEL_RATE_HZ = 4.0
 RUN_PATH_RGB = (60, 110, 220)
 
@@ -110,6 +116,8 @@ class ConsoleApp:
         self.stream = StateStream(self.api.base_url, token=token, rate_hz=50.0)
         self.buffer = LiveBuffer(self.robot.n_joints)
         self.stream.add_listener(self.buffer.append)
+        self.pace = RunPace()
+        self.stream.add_listener(lambda snap: self.pace.add(snap.get("run")))
         self.control_state: dict[str, Any] = {}
         self.sessions: dict[int, Session] = {}
         self._sessions_lock = threading.RLock()
@@ -119,6 +127,7 @@ class ConsoleApp:
         self._drawn_seq = -1
         self.drawn: tuple[int, float] | None = None  # (seq, t) of the pose last drawn
         self._run_path_id: int | None = None
+        self._drawn_text_at = 0.0
         self.scene_updates = 0
         self._build_scene()
         self.server.on_client_connect(self._connect)
@@ -157,6 +166,9 @@ class ConsoleApp:
             "/run_path", points=np.zeros((1, 2, 3)), colors=RUN_PATH_RGB, thickness=0.002
         )
         self.run_path.visible = False
+        # Image-based lighting samples an environment map for every pixel: in a software-WebGL
+        # browser that is most of a frame. The default lights alone light the arm well.
+        s.configure_environment_map(hdri=None)
         cam = self.server.initial_camera
         cam.fov = math.radians(45.0)  # three.js' 75 deg makes a 0.5 m arm look far away
         if self.robot.is_spatial:
@@ -188,10 +200,13 @@ class ConsoleApp:
                 pose = snap.get("pose") or []
                 if len(pose) == 5 and pose[3] is not None:
                     self.workspace.set_pitch(float(pose[3]))
-            if self.scene_updates % 3 == 0:
+            if self.scene_updates % 4 == 0:
                 self.trail.flush()
         self.scene_updates += 1
-        if moved:  # at rest nothing changes in the browser
+        now = time.monotonic()
+        if moved and now - self._drawn_text_at >= 1.0 / DRAWN_TEXT_RATE_HZ:
+            # At rest nothing changes in the browser; moving, the line follows at 5 Hz.
+            self._drawn_text_at = now
             self.drawn = (seq, float(snap.get("t") or 0.0))
             for sess in self._session_list():
                 sess.status.show_drawn(*self.drawn)

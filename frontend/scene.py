@@ -140,6 +140,7 @@ class ArmDrawing:
         counter_masses: Counter-mass configuration to size the spheres (None: file default).
         show_com: Draw the centre-of-mass marker of the moving bodies.
         mesh_source: Where the robot file's meshes are read from (default: its mesh folder).
+        radius_scale: Scale of the link and joint radii (a thinner ghost).
     """
 
     def __init__(
@@ -153,9 +154,11 @@ class ArmDrawing:
         counter_masses: str | dict[str, float] | None = None,
         show_com: bool = True,
         mesh_source: MeshSource | None = None,
+        radius_scale: float = 1.0,
     ) -> None:
         self.robot = robot
         self._mesh_source = mesh_source
+        self._rs = radius_scale
         self.scene = scene
         self.prefix = prefix
         self._tint = tint
@@ -198,7 +201,7 @@ class ArmDrawing:
         parts = {"closing": "joint", "ee": "link22"}
         for name, (a, b) in arm_segments(robot, q0).items():
             part = parts.get(name, name if name in COLORS else "implement")
-            radius = LINK_RADIUS_M * (0.7 if name in ("link12", "implement") else 1.0)
+            radius = self._rs * LINK_RADIUS_M * (0.7 if name in ("link12", "implement") else 1.0)
             pos, wxyz = segment_pose(a, b)
             self._links[name] = s.add_cylinder(
                 f"{p}/{name}",
@@ -211,7 +214,7 @@ class ArmDrawing:
             )
         for name in joint_positions(robot, q0):
             part = "tool" if name in ("p_e", "joint4") else "joint"
-            r = JOINT_RADIUS_M * (0.8 if part == "tool" else 1.0)
+            r = self._rs * JOINT_RADIUS_M * (0.8 if part == "tool" else 1.0)
             self._joints[name] = s.add_icosphere(
                 f"{p}/joint_{name}",
                 radius=r,

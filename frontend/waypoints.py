@@ -42,6 +42,8 @@ PATH_MAX_SEGMENTS = 1500
 LABEL_ALL_MAX = 12
 #: Least time between two path re-plans during a drag, s.
 REPLAN_INTERVAL_S = 0.15
+#: The ghost arm hides when every joint is within this of the live arm's, rad (2 deg).
+GHOST_HIDE_RAD = 0.035
 LABEL_OFFSET = np.array([0.0, 0.0, 0.02])
 PROBLEM_OFFSET = np.array([0.0, 0.0, -0.03])
 
@@ -220,6 +222,31 @@ def pose_from_rings(
     return np.array([p[0], p[1], p[2], _wrap(pitch), _wrap(yaw)])
 
 
+def calm_and_snap(
+    robot: Robot,
+    start: ArrayLike,
+    target: ArrayLike,
+    *,
+    rot_ratio: float = 1.0,
+    snap_m: float = 0.0,
+    snap_rad: float = 0.0,
+) -> Array:
+    """The pose a drag gives: angles turned ``rot_ratio`` times the ring's turn since the drag
+    started at ``start`` (a calmer ring), then positions rounded to ``snap_m`` and angles to
+    ``snap_rad`` (0: no snapping). Poses in ``robot.pose_axes`` order (m, rad)."""
+    start = np.asarray(start, dtype=float)
+    out = np.asarray(target, dtype=float).copy()
+    ang = np.array([a in ("pitch", "yaw") for a in robot.pose_axes])
+    if ang.any():
+        turn = (out[ang] - start[ang] + np.pi) % (2 * np.pi) - np.pi
+        out[ang] = start[ang] + rot_ratio * turn
+        if snap_rad > 0:
+            out[ang] = np.round(out[ang] / snap_rad) * snap_rad
+    if snap_m > 0:
+        out[~ang] = np.round(out[~ang] / snap_m) * snap_m
+    return out
+
+
 class WaypointScene:
     """The waypoint layer of one tab (see the module docstring).
 
@@ -228,6 +255,7 @@ class WaypointScene:
         robot: The robot model (with the backend's limits).
         outline_xz: The workspace outline for clamping (Forbal-2), ``(N, 2)``.
         on_edit: Called (index) after a drag changed a waypoint.
+        on_edit_start: Called before a drag changes the draft (the tab's undo checkpoint).
         on_select: Called (index or None) when the selection changes.
         lock: The lock that guards the draft (the tab's), else a new one.
     """
@@ -239,6 +267,7 @@ class WaypointScene:
         *,
         outline_xz: Array | None = None,
         on_edit: Callable[[int], None] | None = None,
+        on_edit_start: Callable[[], None] | None = None,
         on_select: Callable[[int | None], None] | None = None,
         lock: threading.RLock | None = None,
     ) -> None:
@@ -252,6 +281,12 @@ class WaypointScene:
         self.plan_error: str | None = None
         self.plan_options: dict[str, Any] = {}
         self._on_edit = on_edit
+        self._on_edit_start = on_edit_start
+        self._drag_start: Array | None = None
+        self.drag_options: dict[str, float] = {"rot_ratio": 1.0, "snap_m": 0.0, "snap_rad": 0.0}
+        self._live_q: Array | None = None
+        self._ghost_shown = False  # the ghost is built hidden
+        self._ghost_q: Array | None = None
         self._on_select = on_select
         self._dots: list[Any] = []
         self._labels: list[Any] = []
@@ -269,8 +304,15 @@ class WaypointScene:
         self._path.visible = False
         self._problem = scene.add_label("/wp_problem", "", position=(0.0, 0.0, 0.0))
         self._problem.visible = False
+        # Thinner than the live arm, and hidden where the two coincide (see _place_ghost).
         self.ghost = ArmDrawing(
-            scene, robot, prefix="/ghost", opacity=0.35, tint=(120, 140, 230), show_com=False
+            scene,
+            robot,
+            prefix="/ghost",
+            opacity=0.3,
+            tint=(120, 140, 230),
+            show_com=False,
+            radius_scale=0.55,
         )
         self.ghost.set_visible(False)
 
@@ -294,6 +336,22 @@ class WaypointScene:
                 self.select(None)
             self.replan()
 
+    def set_drag_options(self, *, rot_ratio: float, snap_m: float, snap_rad: float) -> None:
+        """Gizmo behaviour: ring turn ratio and snapping (see :func:`calm_and_snap`)."""
+        self.drag_options = {"rot_ratio": rot_ratio, "snap_m": snap_m, "snap_rad": snap_rad}
+
+    def set_live_q(self, q: Array) -> None:
+        """The live arm's joints (the ghost hides where it would cover the live arm)."""
+        self._live_q = q
+        self._place_ghost()
+
+    def values_of_pose(self, pose: ArrayLike) -> tuple[float, ...] | None:
+        """The draft's values (pose or joint angles) of a pose; None if out of reach."""
+        pose = np.asarray(pose, dtype=float)
+        if not bool(reachability(self.robot, pose).ok):
+            return None
+        return self._values_of(pose)
+
     def set_plan_options(self, **options: Any) -> None:
         """Planning options of the Run panel (``space``, ``accel_time_s``, ``speed_scale``)."""
         self.plan_options = {k: v for k, v in options.items() if v is not None}
@@ -311,7 +369,7 @@ class WaypointScene:
                 h.color = self._dot_color(i)
             self._relabel()
             if index is None:
-                self.ghost.set_visible(False)
+                self._hide_ghost()
             else:
                 assert d is not None
                 pose = d.poses(self.robot)[index]
@@ -373,7 +431,7 @@ class WaypointScene:
         self._remove_gizmo()
         d = self.draft
         if d is None:
-            self.ghost.set_visible(False)
+            self._hide_ghost()
             return
         radius = 0.009 if len(d) <= LABEL_ALL_MAX else 0.005  # dense programs: small dots
         for i, pose in enumerate(d.poses(self.robot)):
@@ -444,11 +502,30 @@ class WaypointScene:
         d = self.draft
         assert d is not None
         q = d.joints(self.robot)[index]
-        if np.all(np.isfinite(q)):
+        self._ghost_q = q if np.all(np.isfinite(q)) else None
+        self._place_ghost()
+
+    def _hide_ghost(self) -> None:
+        self._ghost_q = None
+        self._ghost_shown = False
+        self.ghost.set_visible(False)
+
+    def _place_ghost(self) -> None:
+        """Show the ghost at the selected waypoint unless it would cover the live arm (within
+        :data:`GHOST_HIDE_RAD` on every joint): two arms drawn on top of each other flicker and
+        hide which is which."""
+        q = self._ghost_q if self.selected is not None else None
+        live = self._live_q
+        show = q is not None and (
+            live is None
+            or live.shape != q.shape
+            or float(np.max(np.abs(q - live))) > GHOST_HIDE_RAD
+        )
+        if show and q is not None:
             self.ghost.update(q)
-            self.ghost.set_visible(True)
-        else:
-            self.ghost.set_visible(False)
+        if show != self._ghost_shown:
+            self._ghost_shown = show
+            self.ghost.set_visible(show)
 
     # --------------------------------------------------------------------------- gizmos
     def _remove_gizmo(self) -> None:
@@ -535,10 +612,16 @@ class WaypointScene:
             i, d = self.selected, self.draft
             if i is None or d is None or self._gizmo is None:
                 return
-            target = self._gizmo_pose()
+            phase = getattr(event, "phase", "update")
+            if self._drag_start is None or phase == "start":
+                self._drag_start = d.poses(self.robot)[i].copy()
+                if self._on_edit_start is not None:
+                    self._on_edit_start()
+            raw = self._gizmo_pose()
+            target = calm_and_snap(self.robot, self._drag_start, raw, **self.drag_options)
             last = self._last_ok if self._last_ok is not None else self._clamp_new(target)
             pose = clamp_pose(self.robot, target, last, outline_xz=self.outline_xz)
-            clamped = not np.allclose(pose, target, atol=1e-7)
+            clamped = not np.allclose(pose, raw, atol=1e-7)
             if clamped or self.robot.is_spatial:  # Forbal-5: the rings follow the azimuth
                 self._set_gizmo_pose(pose, position=clamped)
             values = self._values_of(pose)
@@ -549,7 +632,9 @@ class WaypointScene:
             self._dots[i].position = pose_to_scene(self.robot, pose)
             self._labels[i].position = pose_to_scene(self.robot, pose) + LABEL_OFFSET
             self._show_ghost(i)
-            phase = getattr(event, "phase", "update")
+            if phase == "end":
+                self._drag_start = None
+                self._set_gizmo_pose(pose)
             if phase == "end" or time.monotonic() - self._last_plan > REPLAN_INTERVAL_S:
                 self.replan()
         if self._on_edit is not None:

@@ -40,7 +40,9 @@ class BalancePanel:
             ("none", *self._set_names(), "minimum-mass balanced"),
             initial_value="theoretical" if "theoretical" in self._set_names() else "none",
         )
-        gui.add_button("Apply (model + simulated arm)").on_click(lambda _e: self.apply())
+        apply = gui.add_button("Apply (model + simulated arm)")
+        apply.on_click(lambda _e: self.apply())
+        session.command_buttons.append(apply)
         with gui.add_folder("Payload advisor"):
             self.advisor = AdvisorForm(session, gui)
         self._text = ""

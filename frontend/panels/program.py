@@ -65,7 +65,10 @@ class ProgramPanel:
             self.time_law.on_update(lambda _e: self._timing_changed())
             self.end_tangents.on_update(lambda _e: self._timing_changed())
             gui.add_button("New program").on_click(lambda _e: self.new())
-            gui.add_button("Save", color="green").on_click(lambda _e: self.save_clicked())
+            gui.add_button("Save", color="green", hint="stores the draft under the Name").on_click(
+                lambda _e: self.save_clicked()
+            )
+            gui.add_button("Save as new program").on_click(lambda _e: self.save_as())
             gui.add_button("Delete program", color="red").on_click(lambda _e: self.delete())
         with gui.add_folder("Download"):
             gui.add_button("Download CSV").on_click(lambda _e: self.download("csv"))
@@ -90,12 +93,17 @@ class ProgramPanel:
         assign(self.stored, keep)
 
     def open_selected(self) -> None:
-        """Open the program chosen in the dropdown."""
+        """Open the program chosen in the dropdown (asking first about unsaved edits)."""
         pid = self._programs.get(self.stored.value)
         if pid is None:
             self.s.notify("Open", "Choose a stored program first.", error=True)
             return
-        self.open_id(pid)
+        self.s.guard_unsaved(f"Opening program #{pid}", lambda: self.open_id(pid))
+
+    def show_name(self, name: str) -> None:
+        """Show the open program's name in the Name field (Save stores what it says)."""
+        if self.name.value != name:
+            assign(self.name, name)
 
     def open_id(self, program_id: int) -> None:
         """Load program ``program_id`` from the backend into the tab."""
@@ -106,7 +114,10 @@ class ProgramPanel:
 
     # --------------------------------------------------------------------------- editing
     def new(self) -> None:
-        """Start an empty program (it is stored once it has two waypoints)."""
+        """Start an empty program (asking first about unsaved edits)."""
+        self.s.guard_unsaved("A new program", self._new)
+
+    def _new(self) -> None:
         d = ProgramDraft(
             robot=self.s.robot.variant,
             name=str(self.name.value).strip() or "new program",
@@ -135,8 +146,21 @@ class ProgramPanel:
         if self.save():
             self.s.notify("Saved", f"program #{self.s.draft.id if self.s.draft else '?'}")
 
-    def save(self) -> bool:
-        """Store the draft (create or replace); True on success."""
+    def save_as(self) -> None:
+        """Store the draft as a new program under the Name (``(copy)`` added if unchanged)."""
+        d = self.s.draft
+        if d is None:
+            self.s.notify("Save as", "No program open.", error=True)
+            return
+        name = str(self.name.value).strip()
+        if not name or (name == d.name and d.id is not None):
+            name = f"{d.name} (copy)"
+        if self.save(as_new=True, name=name):
+            self.s.notify("Saved", f"new program #{self.s.draft.id if self.s.draft else '?'}")
+
+    def save(self, *, as_new: bool = False, name: str | None = None) -> bool:
+        """Store the draft under the Name field (create or replace; ``as_new``: always a new
+        program); True on success."""
         s = self.s
         d = s.draft
         if d is None:
@@ -145,31 +169,47 @@ class ProgramPanel:
         if len(d) < 2:
             s.notify("Save", "A program needs at least two waypoints.", error=True)
             return False
-        body = d.to_api()
-        if d.id is None:
+        name = name or str(self.name.value).strip() or d.name
+        body = d.to_api() | {"name": name}
+        if d.id is None or as_new:
             out = s.call("Save", s.api.create_program, body)
         else:
             out = s.call("Save", s.api.update_program, d.id, body)
         if out is None:
             return False
         sel = s.scene.selected
-        s.open_draft(ProgramDraft.from_api(out))
+        s.open_draft(ProgramDraft.from_api(out), keep_history=True)
         s.scene.select(sel)
         self.refresh_list()
         return True
 
     def delete(self) -> None:
-        """Delete the open program from the backend."""
+        """Delete the open program from the backend, after a confirmation."""
         d = self.s.draft
         if d is None or d.id is None:
             self.s.notify("Delete", "The open program is not stored.", error=True)
             return
-        if self.s.call("Delete", self.s.api.delete_program, d.id):
-            self.s.open_draft(None)
-            self.refresh_list()
+        pid, name = d.id, d.name
+
+        def go() -> None:
+            if self.s.call("Delete", self.s.api.delete_program, pid):
+                self.s.open_draft(None)
+                self.refresh_list()
+                self.s.notify("Deleted", f"program #{pid} {name}")
+
+        self.s.confirm(
+            f"Delete program #{pid}?",
+            f"**{name}** ({len(d)} waypoints) is removed from the backend for every "
+            "console and script. This cannot be undone (download it first to keep a copy).",
+            "Delete program",
+            go,
+        )
 
     def load_preset(self) -> None:
-        """Store (once) and open one of the paper's trajectories."""
+        """Store (once) and open one of the paper's trajectories (asking about unsaved edits)."""
+        self.s.guard_unsaved("Loading the preset", self._load_preset)
+
+    def _load_preset(self) -> None:
         label = str(self.preset.value)
         n = int(label.split(" ")[2])
         reading: Reading = "text" if label.endswith(TEXT_SUFFIX) else "authors"
@@ -198,13 +238,22 @@ class ProgramPanel:
         try:
             out = self.s.api.upload_program(f.name, f.content)
         except BackendError as exc:
-            self.error.content = f"✗ **{f.name} refused** — {exc.describe()}"
-            self.s.notify(f"Upload of {f.name} refused", exc.describe(), error=True)
+            why = self.s.explain(exc)
+            self.error.content = f"✗ **{f.name} refused** — {why}"
+            self.s.notify(f"{f.name} refused", why, error=True)
             return
         self.error.content = f"✓ **{f.name}** stored as program #{out['id']} ({out['name']})"
-        self.s.open_draft(ProgramDraft.from_api(out))
         self.refresh_list()
-        self.s.notify("Upload", f"{f.name}: program #{out['id']}, {out['n_waypoints']} waypoints")
+
+        def open_it() -> None:
+            self.s.open_draft(ProgramDraft.from_api(out))
+            self.refresh_list()
+            self.s.notify(
+                "Upload",
+                f"{f.name}: stored as program #{out['id']}, {out['n_waypoints']} waypoints",
+            )
+
+        self.s.guard_unsaved(f"Opening the uploaded {f.name}", open_it)
 
     def download(self, fmt: str) -> None:
         """Send the open program as a waypoint file to this browser."""

@@ -18,7 +18,8 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
-from frontend.measured import MEASURED_ROWS, measured_or_model, measured_rows
+from frontend.compare import comparability, comparison_rows, robust_figures, timing
+from frontend.measured import measured_or_model, measured_rows
 from frontend.panels import assign, fmt, md_table
 from frontend.panels.experiments import ExperimentsPanel
 from frontend.plots import JOINT_COLORS, overlay_chart
@@ -27,6 +28,9 @@ if TYPE_CHECKING:
     from frontend.session import Session
 
 NO_RUN = "(no runs)"
+#: Size of the comparison window, px.
+WIDE_WIDTH_PX = 860
+WIDE_HEIGHT_PX = 620
 
 
 def parse_samples_csv(data: bytes) -> dict[str, NDArray[np.float64]]:
@@ -88,27 +92,10 @@ class ResultsPanel:
             self.b = gui.add_dropdown("B (e.g. unbalanced)", (NO_RUN,), initial_value=NO_RUN)
             gui.add_button("Compare A with B").on_click(lambda _e: self.compare())
             self.comparison = gui.add_markdown("")
-            z = np.zeros(2)
-            t = np.array([0.0, 1.0])
-            self.cmp_m = overlay_chart(
-                gui,
-                "Base moment My: A vs B (F/T sensor where recorded, else model)",
-                t,
-                [("A My", z, "#1f77b4", False), ("B My", z, "#d62728", True)],
-                y_label="moment (N·m)",
-            )
-            joints = session.robot.joint_names
-            self.cmp_tau = overlay_chart(
-                gui,
-                "Measured joint torques: A (solid) vs B (dashed)",
-                t,
-                [(f"A {j}", z, JOINT_COLORS[i % 5], False) for i, j in enumerate(joints)]
-                + [(f"B {j}", z, JOINT_COLORS[i % 5], True) for i, j in enumerate(joints)],
-                y_label="torque (N·m)",
-            )
         with gui.add_folder("Experiments"):
             self.experiments = ExperimentsPanel(session, gui)
         self._runs: dict[str, int] = {}
+        self._wide: Any = None
         self.refresh()
 
     def _id(self, label: str) -> int | None:
@@ -167,7 +154,9 @@ class ResultsPanel:
             self.s.client.send_file_download(f"run_{rid}_samples.csv", data, save_immediately=True)
 
     def compare(self) -> None:
-        """Compare runs A and B: table of both summaries and reductions, overlay charts."""
+        """Compare runs A and B in a wide floating panel: what makes them not comparable,
+        mean and p99 of every metric from the samples with reductions (none of a near-zero
+        base), the backend's summary reduction of mean |My|, and overlay charts."""
         a, b = self._id(self.a.value), self._id(self.b.value)
         if a is None or b is None:
             self.s.notify("Compare", "Choose two runs.", error=True)
@@ -175,51 +164,68 @@ class ResultsPanel:
         out = self.s.call("Compare", self.s.api.compare_runs, a, b)
         if out is None:
             return
-        sa, sb = out["a"].get("summary") or {}, out["b"].get("summary") or {}
-        red = out.get("reduction_percent") or {}
-        joints = list(sa.get("joints") or self.s.robot.joint_names)
-        ra, rb = dict(summary_rows(sa, joints)), dict(summary_rows(sb, joints))
-        rows = []
-        for label, va in ra.items():
-            rows.append(
-                [
-                    label,
-                    fmt(va, 4),
-                    fmt(rb.get(label), 4),
-                    fmt(self._reduction(red, label, joints), 3),
-                ]
-            )
-        self.comparison.content = (
-            f"A = run #{a}, B = run #{b}; reduction = (B − A) / B × 100 %\n\n"
-            + md_table(["metric", "A", "B", "reduction (%)"], rows)
-        )
-        self._overlay(a, b, joints)
-
-    @staticmethod
-    def _reduction(red: dict[str, Any], label: str, joints: list[str]) -> Any:
-        keys = {
-            "mean |τ| measured": "tau_meas_mean_abs_N_m",
-            "max |τ| measured": "tau_meas_max_abs_N_m",
-            "mean |τ| model": "tau_model_mean_abs_N_m",
-            "mean |M|": "moment_mean_abs_N_m",
-            "max |M|": "moment_max_abs_N_m",
-            "mean |F|": "force_mean_abs_N",
-            **{label: key for key, label, _ in MEASURED_ROWS},
-        }
-        for prefix, key in keys.items():
-            if label.startswith(prefix + " "):
-                name = label[len(prefix) + 1 :].split(" ")[0]
-                return (red.get(key) or {}).get(name)
-        if label.startswith("tracking error mean"):
-            return red.get("task_error_mean_mm")
-        return None
-
-    def _overlay(self, a: int, b: int, joints: list[str]) -> None:
         da = self.s.call("Samples", self.s.api.run_samples_csv, a)
         db = self.s.call("Samples", self.s.api.run_samples_csv, b)
         if da is None or db is None:
             return
         A, B = parse_samples_csv(da), parse_samples_csv(db)
+        sa = out["a"].get("summary") or {}
+        joints = list(sa.get("joints") or self.s.robot.joint_names)
+        ta, tb = timing(A), timing(B)
+        problems = comparability(out["a"], out["b"], ta, tb)
+        rows = comparison_rows(robust_figures(A, joints), robust_figures(B, joints))
+        my = (out.get("reduction_percent") or {}).get("moment_mean_abs_N_m", {}).get("My")
+        head = f"A = run #{a}, B = run #{b}; reduction = (B − A) / B × 100 %"
+        if problems:
+            warn = "⚠ **Not comparable as they are:**\n" + "\n".join(f"- {p}" for p in problems)
+        else:
+            warn = "✓ Comparable: same program, repetitions and timing; different counter masses."
+        timing_line = (
+            f"Sample period p50 / p99: A {ta['period_ms_p50']:.1f} / {ta['period_ms_p99']:.1f} ms"
+            f", B {tb['period_ms_p50']:.1f} / {tb['period_ms_p99']:.1f} ms"
+        )
+        table = md_table(
+            ["metric", "A mean", "B mean", "reduction", "A p99", "B p99", "reduction (p99)"], rows
+        )
+        self.comparison.content = (
+            f"{head}\n\n{warn}\n\nBackend summary: mean |My| reduced by "
+            f"{fmt(my, 3)} %. The full table is in the *Comparison* window."
+        )
+        self._show_wide(f"{head}\n\n{warn}\n\n{timing_line}\n\n{table}", A, B, joints)
+
+    def _show_wide(
+        self,
+        text: str,
+        A: dict[str, NDArray[np.float64]],
+        B: dict[str, NDArray[np.float64]],
+        joints: list[str],
+    ) -> None:
+        """The comparison in its own wide floating panel (the control panel is too narrow)."""
+        gui = self.s.client.gui
+        self._close_wide()
+        self._wide = panel = gui.add_panel()
+        with panel.add_tab("Comparison A vs B"):
+            gui.add_button("Close comparison").on_click(lambda _e: self._close_wide())
+            gui.add_markdown(text)
+            z = np.zeros(2)
+            t0 = np.array([0.0, 1.0])
+            cmp_m = overlay_chart(
+                gui,
+                "Base moment My: A vs B (F/T sensor where recorded, else model)",
+                t0,
+                [("A My", z, "#1f77b4", False), ("B My", z, "#d62728", True)],
+                y_label="moment (N·m)",
+            )
+            cmp_tau = overlay_chart(
+                gui,
+                "Measured joint torques: A (solid) vs B (dashed)",
+                t0,
+                [(f"A {j}", z, JOINT_COLORS[i % 5], False) for i, j in enumerate(joints)]
+                + [(f"B {j}", z, JOINT_COLORS[i % 5], True) for i, j in enumerate(joints)],
+                y_label="torque (N·m)",
+            )
+        panel.float(x=20, y=20, width=WIDE_WIDTH_PX)
+        panel.set_height(WIDE_HEIGHT_PX)
         if len(A.get("t_s", [])) < 2 or len(B.get("t_s", [])) < 2:
             return
         ta, tb = A["t_s"] - A["t_s"][0], B["t_s"] - B["t_s"][0]
@@ -229,10 +235,15 @@ class ResultsPanel:
             return np.interp(t, tt, y, left=np.nan, right=np.nan)
 
         my_a, my_b = measured_or_model(A, "My"), measured_or_model(B, "My")
-        self.cmp_m.data = (t, on_grid(ta, my_a), on_grid(tb, my_b))
+        cmp_m.data = (t, on_grid(ta, my_a), on_grid(tb, my_b))
         tau_a = [on_grid(ta, A[f"tau_meas_{j}_N_m"]) for j in joints]
         tau_b = [on_grid(tb, B[f"tau_meas_{j}_N_m"]) for j in joints]
-        self.cmp_tau.data = (t, *tau_a, *tau_b)
+        cmp_tau.data = (t, *tau_a, *tau_b)
+
+    def _close_wide(self) -> None:
+        if self._wide is not None:
+            self._wide.remove()
+            self._wide = None
 
     def update(self, snap: dict[str, Any] | None) -> None:
         self.experiments.update(snap)

@@ -55,6 +55,7 @@ class RunPanel:
         self.resume.on_click(lambda _e: self._command("resume"))
         self.stop = gui.add_button("Stop run", color="orange")
         self.stop.on_click(lambda _e: self._command("stop"))
+        session.command_buttons += [self.start, self.pause, self.resume, self.stop]
         self.progress = gui.add_progress_bar(0.0, animated=False)
         self.state = gui.add_markdown("No run yet.")
         with gui.add_folder("Predicted by the model (plan)", expand_by_default=False):
@@ -116,16 +117,40 @@ class RunPanel:
 
     # -------------------------------------------------------------------------- commands
     def start_run(self) -> None:
-        """Save the draft if needed and start a run of it."""
+        """Start a run of the draft; unsaved edits of a stored program are asked about first
+        (save them and run, or run the stored version)."""
         s = self.s
         d = s.draft
         if d is None:
             s.notify("Start run", "Open or create a program first (Program tab).", error=True)
             return
+        if d.id is not None and d.dirty:
+            pid = d.id
+            s.confirm(
+                "Unsaved edits",
+                f"**{d.name}** has edits that are not saved. Run the program with them (they "
+                f"are saved over program #{pid} first) or run the stored version?",
+                "Save and run",
+                self._save_and_run,
+                color="green",
+                other=("Run the stored version", lambda: self._start(pid)),
+            )
+            return
+        self._save_and_run()
+
+    def _save_and_run(self) -> None:
+        s = self.s
+        d = s.draft
+        if d is None:
+            return
         if (d.dirty or d.id is None) and not s.program.save():
             return
         assert s.draft is not None and s.draft.id is not None
-        out = s.call("Start run", s.api.start_run, program_id=s.draft.id, **self.params())
+        self._start(s.draft.id)
+
+    def _start(self, program_id: int) -> None:
+        s = self.s
+        out = s.call("Start run", s.api.start_run, program_id=program_id, **self.params())
         if out is not None:
             s.notify("Run started", f"run #{out['id']} of {out.get('program_name')}")
 

@@ -1,8 +1,9 @@
-"""The header (E-STOP, always visible above the tabs) and the Status tab.
+"""The banner of the pinned safety bar (:mod:`frontend.safety`) and the Status tab.
 
-E-STOP is one click from every tab: it calls ``POST /api/estop``, which needs no lease (any
-operator, and any client on the robot's PC, may stop the arm). The header line says whether the
-console is connected, the mode, and who holds control.
+E-STOP is one click (or Esc) from every tab: it calls ``POST /api/estop``, which needs no lease
+(any operator, and any client on the robot's PC, may stop the arm). The banner says what is
+wrong first (:func:`frontend.health.assess`), then whether the console is connected, the mode,
+and who holds control.
 
 The Status tab shows the driver's connect notes (``GET /api/driver``: a USB latency timer above
 1 ms with its fix, rewritten EEPROM items, the Fast Sync Read decision) as warnings at its top;
@@ -16,7 +17,9 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from frontend.client import BackendError
+from frontend.health import assess
 from frontend.panels import fmt, fmt_values
+from frontend.safety import SafetyBar
 
 if TYPE_CHECKING:
     from frontend.session import Session
@@ -75,37 +78,43 @@ def _drawn_html(text: str) -> str:
     return f'<div style="font-size: 0.8em; color: #666">drawn state: {text}</div>'
 
 
+def summary_line(session: Session, snap: dict[str, Any] | None) -> str:
+    """``● connected · mode IDLE · control: this tab (console tab 1 (pc))`` (plain text)."""
+    if not session.app.stream.connected or snap is None:
+        return f"✗ not connected to {session.api.base_url} — retrying"
+    mode = str(snap.get("mode", "?"))
+    holder = session.holder_name
+    if holder is None:
+        ctl = "control: nobody (take it in Status)"
+    elif session.has_control:
+        ctl = f"control: this tab ({holder})"
+    else:
+        ctl = f"control: {holder} — this tab is a viewer"
+    text = f"● connected · mode {mode.upper()} · {ctl}"
+    run = snap.get("run")
+    if run and run.get("status") in ("running", "paused"):
+        text += f" · run #{run['id']} {100 * (run.get('progress') or 0):.0f} %"
+    return text
+
+
 class Header:
-    """E-STOP, reset and the one-line status above the tabs."""
+    """The pinned bar's banner: health findings and the one-line status (4 Hz)."""
 
-    def __init__(self, session: Session, gui: viser.GuiApi) -> None:
+    def __init__(self, session: Session, bar: SafetyBar) -> None:
         self.s = session
-        self.estop = gui.add_button(
-            "E-STOP", color="red", icon=viser.Icon.HAND_STOP, hint="stop the arm at once"
-        )
-        self.estop.on_click(lambda _e: self._estop())
-        self.line = gui.add_markdown("connecting…")
-        self._text = ""
-
-    def _estop(self) -> None:
-        if self.s.call("E-STOP", self.s.api.estop) is not None:
-            self.s.notify(
-                "E-STOP", "The arm is stopped. Reset in the Status tab to go on.", error=True
-            )
+        self.bar = bar
 
     def update(self, snap: dict[str, Any] | None) -> None:
-        stream = self.s.app.stream
-        if not stream.connected or snap is None:
-            text = f"✗ **not connected** to {self.s.api.base_url} — retrying"
-        else:
-            mode = snap.get("mode", "?")
-            text = f"● connected · mode **{mode.upper()}** · control: {control_text(self.s)}"
-            run = snap.get("run")
-            if run and run.get("status") in ("running", "paused"):
-                text += f" · run #{run['id']} {100 * (run.get('progress') or 0):.0f} %"
-        if text != self._text:
-            self._text = text
-            self.line.content = text
+        app = self.s.app
+        stream = app.stream
+        findings = assess(
+            snap,
+            connected=stream.connected,
+            age_s=stream.age_s,
+            backend_url=self.s.api.base_url,
+            pace=app.pace.pace,
+        )
+        self.bar.show(findings, summary_line(self.s, snap))
 
 
 class StatusPanel:
@@ -126,8 +135,9 @@ class StatusPanel:
         with gui.add_folder("Torque"):
             on = gui.add_button("Torque on")
             on.on_click(lambda _e: self.s.act("Torque on", self.s.api.torque, True))
-            off = gui.add_button("Torque off")
-            off.on_click(lambda _e: self.s.act("Torque off", self.s.api.torque, False))
+            off = gui.add_button("Torque off", color="orange")
+            off.on_click(lambda _e: self._torque_off())
+        session.command_buttons += [self.reset, on, off]
         self.details = gui.add_markdown("")
         # Plain HTML (no Markdown parsing): it changes with every drawn pose while the arm moves.
         self.drawn = gui.add_html(_drawn_html("-"))
@@ -135,6 +145,16 @@ class StatusPanel:
         self._ctl = ""
         self.driver: dict[str, Any] = {}
         self._driver_key: object = None
+
+    def _torque_off(self) -> None:
+        self.s.confirm(
+            "Switch the torque off?",
+            "The servos stop holding the arm: **an unbalanced arm falls** under gravity. "
+            "Hold it, or use Freedrive in the Teach tab, which checks the balance first.",
+            "Torque off",
+            lambda: self.s.act("Torque off", self.s.api.torque, False),
+            color="orange",
+        )
 
     def _refresh_driver(self, snap: dict[str, Any] | None) -> None:
         """``GET /api/driver`` once per connection and mode (a reset reconnects the driver)."""

@@ -1,4 +1,6 @@
-"""The Teach tab: add waypoints from the current pose, freedrive, and the waypoint list.
+"""The Teach tab, one workspace: jog controls with the current pose and the joints inside their
+limits (:mod:`frontend.panels.jog`), adding waypoints from the current pose, the waypoint list,
+the selected waypoint (typed pose, time, delete, reorder), undo/redo, gizmo snapping, freedrive.
 
 *Add waypoint* stores the arm's current pose (task programs) or joint angles (joint programs)
 at the given time: for a stored program through ``POST /api/programs/{id}/waypoints`` (the
@@ -22,6 +24,7 @@ from forbal_core.dynamics import gravity_torque
 from forbal_core.errors import ForbalError
 from frontend.draft import ProgramDraft
 from frontend.panels import assign, axis_unit, md_table
+from frontend.panels.jog import JogPanel
 
 if TYPE_CHECKING:
     from frontend.session import Session
@@ -31,6 +34,10 @@ if TYPE_CHECKING:
 #: unbalanced arm) up to 0.47 N*m at q21 (``forbal_core.balance_design.max_gravity_torque``).
 FREEDRIVE_WARN_N_M = 0.1
 MAX_ROWS_SHOWN = 40
+#: Gizmo snapping choices (mm for positions, deg for angles; "off" follows the pointer).
+SNAP_CHOICES = ("off", "1 mm / 1°", "5 mm / 5°", "10 mm / 15°")
+SNAP_VALUES = {"off": (0.0, 0.0), "1 mm / 1°": (1.0, 1.0), "5 mm / 5°": (5.0, 5.0)}
+SNAP_VALUES["10 mm / 15°"] = (10.0, 15.0)
 
 
 class TeachPanel:
@@ -39,30 +46,68 @@ class TeachPanel:
     def __init__(self, session: Session, gui: viser.GuiApi) -> None:
         self.s = session
         self.gui = gui
+        robot = session.robot
+        self.jog = JogPanel(session, gui)
+        gui.add_markdown("**Waypoints**")
         self.program = gui.add_markdown("No program open: *Add waypoint* starts a new one.")
         self.time = gui.add_number(
             "Time of the new waypoint (s)", initial_value=0.0, min=0.0, step=0.1
         )
-        self.add = gui.add_button("Add waypoint (current pose)")
+        self.add = gui.add_button("Add waypoint (current pose)", color="green")
         self.add.on_click(lambda _e: self.add_current())
-        self.click = gui.add_checkbox("Clicking the arm plane adds a waypoint", initial_value=False)
-        self.click.on_update(lambda _e: setattr(self.s, "click_adds", bool(self.click.value)))
-        with gui.add_folder("Freedrive (hand guiding)"):
-            self.fd_state = gui.add_markdown("")
-            on = gui.add_button("Freedrive on (torque off)", color="orange")
-            on.on_click(lambda _e: self.freedrive_on())
-            off = gui.add_button("Freedrive off (hold position)")
-            off.on_click(lambda _e: self.s.act("Freedrive off", self.s.api.freedrive, False))
+        self.undo_button = gui.add_button("Undo (Ctrl+Z)", disabled=True)
+        self.undo_button.on_click(lambda _e: self.s.undo())
+        self.redo_button = gui.add_button("Redo (Ctrl+Y)", disabled=True)
+        self.redo_button.on_click(lambda _e: self.s.redo())
+        self.table = gui.add_markdown("")
         with gui.add_folder("Selected waypoint"):
             self.sel = gui.add_dropdown("Waypoint", ("none",), initial_value="none")
             self.sel.on_update(self._pick)
             self.sel_time = gui.add_number("t (s)", initial_value=0.0, min=0.0, step=0.1)
             gui.add_button("Set time").on_click(lambda _e: self._set_time())
-            gui.add_button("Delete waypoint", color="red").on_click(lambda _e: self._delete())
+            self.pose_inputs = [
+                gui.add_number(f"{a} ({axis_unit(a)[0]})", initial_value=0.0, step=0.5)
+                for a in robot.pose_axes
+            ]
+            gui.add_button("Set pose (typed values)").on_click(lambda _e: self._set_pose())
             gui.add_button("Move earlier").on_click(lambda _e: self._move(-1))
             gui.add_button("Move later").on_click(lambda _e: self._move(+1))
-        self.table = gui.add_markdown("")
+            gui.add_button("Delete waypoint", color="red").on_click(lambda _e: self._delete())
+        with gui.add_folder("Gizmo and clicks", expand_by_default=False):
+            self.snap = gui.add_dropdown(
+                "Snap (drag)", SNAP_CHOICES, initial_value="5 mm / 5°", hint="on by default"
+            )
+            self.snap.on_update(lambda _e: self._apply_gizmo_options())
+            self.ratio = gui.add_slider(
+                "Ring drag ratio", min=0.1, max=1.0, step=0.05, initial_value=0.3
+            )
+            self.ratio.on_update(lambda _e: self._apply_gizmo_options())
+            self.click = gui.add_checkbox(
+                "Clicking the arm plane adds a waypoint", initial_value=False
+            )
+            self.click.on_update(lambda _e: setattr(self.s, "click_adds", bool(self.click.value)))
+        with gui.add_folder("Freedrive (hand guiding)", expand_by_default=False):
+            self.fd_state = gui.add_markdown("")
+            on = gui.add_button("Freedrive on (torque off)", color="orange")
+            on.on_click(lambda _e: self.freedrive_on())
+            off = gui.add_button("Freedrive off (hold position)")
+            off.on_click(lambda _e: self.s.act("Freedrive off", self.s.api.freedrive, False))
+            session.command_buttons += [on, off]
+        self.jog.build_move_to(gui)
         self._fd = ""
+        self._apply_gizmo_options()
+
+    def _apply_gizmo_options(self) -> None:
+        mm, deg = SNAP_VALUES.get(str(self.snap.value), (0.0, 0.0))
+        self.s.scene.set_drag_options(
+            snap_m=mm / 1000.0, snap_rad=float(np.radians(deg)), rot_ratio=float(self.ratio.value)
+        )
+
+    def refresh_history(self) -> None:
+        """Enable Undo/Redo when there is something to undo/redo."""
+        n_undo, n_redo = self.s.history_depth
+        self.undo_button.disabled = n_undo == 0
+        self.redo_button.disabled = n_redo == 0
 
     # -------------------------------------------------------------------------- adding
     def next_time(self) -> float:
@@ -86,15 +131,17 @@ class TeachPanel:
         if d.id is not None:
             if d.dirty and not s.program.save():
                 return
+            s.checkpoint()
             out = s.call("Add waypoint", s.api.teach, d.id, t_s=t)
             if out is None:
                 return
-            s.open_draft(ProgramDraft.from_api(out))
+            s.open_draft(ProgramDraft.from_api(out), keep_history=True)
         else:
             values = s.current_values(d.space)
             if values is None:
                 s.notify("Add waypoint", "The arm's current pose is not known yet.", error=True)
                 return
+            s.checkpoint()
             try:
                 d.add(values, t)
             except ForbalError as exc:
@@ -128,7 +175,14 @@ class TeachPanel:
         """Freedrive, after a confirmation if the arm is not balanced here."""
         tau = self.gravity_torques()
         if tau is None or float(np.max(np.abs(tau))) <= FREEDRIVE_WARN_N_M:
-            self.s.call("Freedrive", self.s.api.freedrive, True)
+            self.s.confirm(
+                "Switch the torque off?",
+                "Freedrive switches the servos' torque off so that you can guide the arm by "
+                "hand. The arm is balanced here; it stays where you leave it.",
+                "Torque off (freedrive)",
+                lambda: self.s.act("Freedrive", self.s.api.freedrive, True),
+                color="orange",
+            )
             return
         names = self.s.robot.joint_names
         detail = ", ".join(f"{j} {v:+.2f} N·m" for j, v in zip(names, tau, strict=True))
@@ -164,6 +218,9 @@ class TeachPanel:
         d = self.s.draft
         if index is not None and d is not None and index < len(d):
             assign(self.sel_time, round(d.waypoints[index].t_s, 4))
+            pose = d.poses(self.s.robot)[index]
+            for h, v, a in zip(self.pose_inputs, pose, self.s.robot.pose_axes, strict=True):
+                assign(h, round(float(v) * axis_unit(a)[1], 2) if np.isfinite(v) else 0.0)
 
     def _edit(self, what: str, fn: Any) -> None:
         s = self.s
@@ -171,6 +228,7 @@ class TeachPanel:
         if s.draft is None or i is None:
             s.notify(what, "Select a waypoint first (click it in the scene).", error=True)
             return
+        s.checkpoint()
         try:
             with s.lock:
                 new = fn(s.draft, i)
@@ -188,7 +246,40 @@ class TeachPanel:
             d.delete(i)
             return min(i, len(d) - 1) if len(d) else None
 
-        self._edit("Delete", go)
+        i = self._index()
+        if self.s.draft is None or i is None:
+            self._edit("Delete", go)  # says what to select
+            return
+        self.s.confirm(
+            f"Delete waypoint {i}?",
+            f"Waypoint {i} (t = {self.s.draft.waypoints[i].t_s:g} s) is removed from the draft "
+            "(Undo brings it back; the stored program changes when you save).",
+            "Delete waypoint",
+            lambda: self._edit("Delete", go),
+        )
+
+    def _set_pose(self) -> None:
+        """Give the selected waypoint the typed pose (mm, deg)."""
+        s = self.s
+        pose = np.array(
+            [
+                float(h.value) / axis_unit(a)[1]
+                for h, a in zip(self.pose_inputs, s.robot.pose_axes, strict=True)
+            ]
+        )
+
+        def go(d: ProgramDraft, i: int) -> int:
+            values = s.scene.values_of_pose(pose)
+            if values is None:
+                raise ForbalError(
+                    "the typed pose is out of reach (no joint angles reach it)",
+                    value=[round(float(v), 4) for v in pose],
+                    where="pose",
+                )
+            d.set_values(i, values)
+            return i
+
+        self._edit("Set pose", go)
 
     def _move(self, offset: int) -> None:
         self._edit("Reorder", lambda d, i: d.move(i, offset))
@@ -232,6 +323,7 @@ class TeachPanel:
         return md_table(head, rows) + tail
 
     def update(self, snap: dict[str, Any] | None) -> None:
+        self.jog.update(snap)
         mode = (snap or {}).get("mode")
         if mode == "freedrive":
             fd = "⚠ **Freedrive: torque is OFF** — guide the arm by hand, then *Add waypoint*."

@@ -15,7 +15,9 @@ renders slowly for the first seconds).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -96,11 +98,13 @@ def _stop(proc: subprocess.Popen[Any]) -> None:
 
 
 @pytest.fixture(scope="module")
-def stack() -> Iterator[Stack]:
-    """Backend + console subprocesses (see the module docstring)."""
+def stack(request: Any) -> Iterator[Stack]:
+    """Backend + console subprocesses (see the module docstring); the simulated robot is the
+    test module's ``ROBOT`` (default ``forbal2``)."""
     data = Path(tempfile.mkdtemp(prefix="forbal-console-test-"))
+    robot = getattr(request.module, "ROBOT", "forbal2")
     args = argparse.Namespace(
-        backend_port=0, robot="forbal2", driver="sim", serial_port=None, data=str(data)
+        backend_port=0, robot=robot, driver="sim", serial_port=None, data=str(data)
     )
     backend, url = start_backend(args, timeout_s=240.0)
     port = free_port()
@@ -161,8 +165,9 @@ def _screenshot_on_failure(request: Any) -> Iterator[None]:
 
 
 @pytest.fixture(scope="module")
-def browser(stack: Stack) -> Iterator[Any]:
-    """A headless Chromium context (fresh profile) for the module."""
+def browser(stack: Stack, request: Any) -> Iterator[Any]:
+    """A headless Chromium context (fresh profile) for the module; the window is the module's
+    ``VIEWPORT`` (default 1400x900)."""
     playwright_sync = pytest.importorskip("playwright.sync_api")
     if not os.path.exists(CHROMIUM):
         pytest.skip(f"{CHROMIUM} missing (make test installs Debian chromium)")
@@ -173,7 +178,7 @@ def browser(stack: Stack) -> Iterator[Any]:
             executable_path=CHROMIUM,
             args=CHROMIUM_ARGS,
             headless=True,
-            viewport={"width": 1400, "height": 900},
+            viewport=getattr(request.module, "VIEWPORT", {"width": 1400, "height": 900}),
         )
         ctx.set_default_timeout(TIMEOUT_MS)
         try:
@@ -263,9 +268,28 @@ def take_control(page: Any) -> None:
     """Take control in this tab (Status tab) unless it has it; wait until the header says so."""
     if page.get_by_text("control: this tab").count():
         return
-    tab(page, "Status")
+    tab(page, "Status")  # brings the tab to the front
+    viewer = page.get_by_text("this tab is a viewer").count() > 0
     page.get_by_role("button", name="Take").first.click()
+    if viewer:  # taking control from another client asks first
+        wait_text(page, "Take over control?")
+        click(page, "Take over")
     wait_text(page, "control: this tab")
+
+
+def in_view(page: Any, locator: Any) -> bool:
+    """True if the element is visible and wholly inside the browser window."""
+    if not locator.is_visible():
+        return False
+    box = locator.bounding_box()
+    vp = page.viewport_size
+    return bool(
+        box
+        and box["x"] >= 0
+        and box["y"] >= 0
+        and box["x"] + box["width"] <= vp["width"]
+        and box["y"] + box["height"] <= vp["height"]
+    )
 
 
 #: The 3D view's canvas is the largest one drawn into outside the charts (another canvas of
@@ -278,11 +302,52 @@ _VIEW_JS = """() => {
   }
   return best;
 }"""
+#: A point of the 3D view that no panel or notice covers, in page pixels (low in the middle
+#: first; the pinned safety bar floats at the view's bottom right).
+_FREE_VIEW_POINT_JS = """(cv) => {
+  const r = cv.getBoundingClientRect();
+  for (const fy of [0.85, 0.75, 0.65, 0.55, 0.45]) {
+    for (const fx of [0.5, 0.4, 0.3, 0.6, 0.2, 0.7]) {
+      const x = r.left + fx * r.width, y = r.top + fy * r.height;
+      const hit = document.elementFromPoint(x, y);
+      if (hit && hit.tagName === "CANVAS" && !hit.closest(".uplot")) return {x: x, y: y};
+    }
+  }
+  return null;
+}"""
 
 
 def view_canvas(page: Any) -> Any:
     """The 3D view's canvas element (an element handle)."""
     return page.evaluate_handle(_VIEW_JS).as_element()
+
+
+def focus_view(page: Any) -> None:
+    """Click the 3D view where no panel covers it: it takes the keys."""
+    front(page)
+    point = view_canvas(page).evaluate(_FREE_VIEW_POINT_JS)
+    assert point is not None, "every point tried of the 3D view is covered by a panel"
+    page.mouse.click(point["x"], point["y"])
+
+
+def close_notices(page: Any) -> None:
+    """Close every notification on screen (viser's software-WebGL notice among them)."""
+    for btn in page.locator(".mantine-Notification-closeButton").all():
+        with contextlib.suppress(Exception):  # already gone
+            btn.click(force=True, timeout=2000)
+
+
+def scroll_panel_to_end(page: Any, text: str) -> None:
+    """Scroll the control panel until the element with ``text`` (near the tab's end) shows."""
+    page.get_by_text(text, exact=True).filter(visible=True).first.scroll_into_view_if_needed()
+
+
+def text_field(page: Any, label: str) -> Any:
+    """The visible text input labelled ``label``. viser's text inputs do not carry the id their
+    ``<label for=...>`` names, so ``get_by_label`` finds none: take the input after the label."""
+    pattern = re.compile(rf"^\s*{re.escape(label)}\s*$")
+    lab = page.locator("label").filter(has_text=pattern).filter(visible=True).first
+    return lab.locator("xpath=following::input[1]")
 
 
 def choose(page: Any, label: str, option: str | None = None, *, index: int | None = None) -> None:

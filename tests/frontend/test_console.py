@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from forbal_core.robot import load_robot
@@ -26,6 +27,10 @@ from tests.frontend.conftest import (
     wait_text,
     wait_until,
 )
+
+#: Browser tests on a shared, loaded machine: generous.
+pytestmark = pytest.mark.timeout(2400)
+
 
 GOOD_CSV = "t_s,x_mm,z_mm\n0,240,240\n1,300,300\n2,360,260\n"
 BAD_CSV = "t_s,x_mm,z_mm\n0,240,240\n1,abc,300\n2,360,260\n"
@@ -59,7 +64,7 @@ def test_page_loads_and_connects(stack: Stack, operator_tab: Any) -> None:
 
 def test_arm_moves_when_jogged(stack: Stack, operator: Any) -> None:
     page = operator
-    tab(page, "Jog")
+    tab(page, "Teach")
     page.wait_for_timeout(1500)
     before_px = canvas(page)
     q0 = q_of(stack)
@@ -79,7 +84,7 @@ def test_add_waypoint_creates_backend_waypoint(stack: Stack, operator: Any) -> N
     tab(page, "Teach")
     click(page, "Add waypoint (current pose)")
     wait_text(page, "1 waypoints, unsaved")  # a program needs two; the first stays in the tab
-    tab(page, "Jog")
+    tab(page, "Teach")
     q_start = q_of(stack)
     click(page, "q11 +")
     # Wait for the jog to start before waiting for it to end: "idle" also holds before it began.
@@ -162,6 +167,7 @@ def test_click_in_the_arm_plane_adds_a_waypoint(stack: Stack, operator: Any) -> 
     click(page, "New program")
     tab(page, "Teach")
     wait_text(page, "0 waypoints, unsaved")
+    page.get_by_text("Gizmo and clicks", exact=True).first.click()  # a folder, closed at first
     page.get_by_label("Clicking the arm plane adds a waypoint", exact=True).check()
     # The camera looks at (0.16, 0, 0.27) m, so the middle of the view is near that point of the
     # plane y = 0 (the docked panels shift the view's centre a little). On the authors' Forbal-2

@@ -10,6 +10,10 @@ import pytest
 
 from tests.frontend.conftest import Stack, choose, click, tab, wait_text, wait_until
 
+#: Browser tests on a shared, loaded machine: generous.
+pytestmark = pytest.mark.timeout(2400)
+
+
 #: A short program (2 s + the 0.5 s speed law ramps) so that runs finish quickly.
 SHORT_CSV = "t_s,x_mm,z_mm\n0,300,260\n1,340,300\n2,300,260\n"
 
@@ -76,7 +80,12 @@ def test_start_runs_to_completion_and_results_appear(
     red = stack.api.compare_runs(balanced["id"], unbalanced["id"])["reduction_percent"]
     my = red["moment_mean_abs_N_m"]["My"]
     assert my > 50.0  # balancing removes most of the base's y moment (paper: 41-66 %)
-    wait_text(page, f"{my:.3g}")  # the table shows the backend's reduction
+    wait_text(page, f"{my:.3g}")  # the tab shows the backend's reduction
+    # The wide comparison window: mean and p99 from the samples, no percentage of a ~0 base
+    # (a planar arm's Fy and Mz), and whether the runs are comparable.
+    wait_text(page, "reduction (p99)")
+    wait_text(page, "– (B near 0)")
+    assert page.get_by_text("different programs").count() == 0
 
 
 def test_estop_stops_a_run(stack: Stack, operator: Any, tmp_path: Path) -> None:
@@ -114,11 +123,12 @@ def test_second_tab_opened_mid_run_shows_the_run_and_cannot_move_the_arm(
     click(operator, "Stop run")
     wait_until(lambda: stack.api.run(rid)["status"] == "stopped", 30.0, "the stop")
     wait_until(lambda: stack.api.state()["mode"] == "idle", 30.0, "idle")
-    # The viewer's jog is refused by the backend (it does not hold the lease): nothing moves.
+    # The viewer's command buttons are disabled (the backend would refuse them): nothing moves.
     q0 = stack.api.state()["q"]
-    tab(other, "Jog")
-    click(other, "q11 +")
-    wait_text(other, "this client is a viewer")
+    tab(other, "Teach")
+    jog = other.get_by_role("button", name="q11 +", exact=True)
+    wait_until(jog.is_disabled, 30.0, "the viewer's jog button to be disabled")
+    jog.click(force=True)
     other.wait_for_timeout(1000)
     assert stack.api.state()["q"] == pytest.approx(q0, abs=1e-3)
     assert stack.api.control()["holder"]["client_name"] == holder
