@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import socket
 import statistics
 import subprocess
@@ -229,6 +230,7 @@ def pct(xs: list[float], p: float) -> float:
 def measure(seconds: float, viewport: tuple[int, int], plot_rate_hz: float) -> None:
     from playwright.sync_api import sync_playwright
 
+    load0 = os.getloadavg()[0]
     stack = Stack("forbal2", plot_rate_hz=plot_rate_hz)
     rec = Receipts(stack.backend_url)
     try:
@@ -276,7 +278,8 @@ def measure(seconds: float, viewport: tuple[int, int], plot_rate_hz: float) -> N
     w, h = viewport
     print(
         f"console in headless Chromium (software WebGL), {w}x{h}, plots at {plot_rate_hz:g} Hz, "
-        f"{seconds:g} s windows"
+        f"{seconds:g} s windows; load average (1 min) {load0:.1f} at the start, "
+        f"{os.getloadavg()[0]:.1f} at the end ({os.cpu_count()} CPUs)"
     )
     print(f"{'':34s}{'at rest':>12s}{'arm moving':>12s}")
     print(f"{'page frames (1/s)':34s}{rest['page_fps']:12.1f}{moving['page_fps']:12.1f}")
@@ -284,6 +287,8 @@ def measure(seconds: float, viewport: tuple[int, int], plot_rate_hz: float) -> N
         f"{'page frame interval p90 (ms)':34s}{rest['frame_ms_p90']:12.0f}"
         f"{moving['frame_ms_p90']:12.0f}"
     )
+    ratio = moving["page_fps"] / rest["page_fps"] if rest["page_fps"] > 0 else float("nan")
+    print(f"{'page frames moving / at rest':34s}{ratio:24.2f}   (issue 14 target: >= 0.5)")
     print(f"{'arm frames drawn (1/s)':34s}{rest['arm_fps']:12.1f}{moving['arm_fps']:12.1f}")
     print(
         f"{'arm states on screen (1/s)':34s}{rest['state_updates_per_s']:12.1f}"

@@ -32,6 +32,9 @@ WINDOW_S = 10.0
 #: Points per series sent to the browser (the charts are ~400 px wide; every point costs the
 #: websocket 8 bytes per series per refresh).
 PLOT_POINTS = 150
+#: Width of the docked live-plots column, px, and the least it narrows to in a small window.
+PLOTS_WIDTH_PX = 470
+PLOTS_MIN_WIDTH_PX = 330
 #: Joint colours (measured solid, model dashed in the same colour).
 JOINT_COLORS = ("#3478c8", "#e8842a", "#2ca02c", "#9467bd", "#d62728")
 #: Values (N*m, N) within this of the window's first row count as unchanged (a picture of

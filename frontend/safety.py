@@ -17,8 +17,10 @@ and the backend's rules:
   **W / S** pitch, **A / D** yaw (Forbal-5). A key held moves continuously until it is
   released (a press on the jog button held down); a tap is one step.
 
-The script also watches the banner's heartbeat: if the console stops updating the page (the
-console process hung or the page lost its connection), the banner turns red by itself.
+It also hides viser's "File uploaded successfully." notice (the bytes arrived; whether the
+file was stored or refused is the console's own notice), and watches the banner's heartbeat:
+if the console stops updating the page (the console process hung or the page lost its
+connection), the banner turns red by itself.
 """
 
 from __future__ import annotations
@@ -36,6 +38,10 @@ if TYPE_CHECKING:
 
 #: Width of the pinned bar, px.
 BAR_WIDTH_PX = 330
+#: Gap between the bar and the 3D view's edges, px.
+BAR_MARGIN_PX = 12
+#: Width of 3D view the bar needs, px (the live plots make room in a narrow window).
+BAR_ROOM_W_PX = BAR_WIDTH_PX + 2 * BAR_MARGIN_PX
 #: Background and text colour of the banner per level.
 LEVEL_STYLE: dict[str, tuple[str, str]] = {
     "ok": ("#e7f5ec", "#14532d"),
@@ -107,8 +113,29 @@ PAGE_JS = r"""
   }, true);
   window.addEventListener("blur", () => { for (const k of Object.keys(F.held)) release(k); });
   window.setInterval(() => {
+    // viser's upload button says "File uploaded successfully." when the bytes are in, before
+    // the console has read them: next to a refusal that reads as a contradiction. The
+    // console's own notice (stored as program N / refused, why) is the answer.
+    for (const n of document.querySelectorAll(".mantine-Notification-root")) {
+      if (n.style.display !== "none" &&
+          (n.textContent || "").includes("File uploaded successfully.")) n.style.display = "none";
+    }
+    let view = null, area = 0;
     for (const cv of document.querySelectorAll("canvas")) {
-      if (!cv.closest(".uplot") && cv.tabIndex < 0) cv.tabIndex = 0;  // the 3D view can take focus
+      if (cv.closest(".uplot")) continue;
+      if (cv.tabIndex < 0) cv.tabIndex = 0;  // the 3D view can take focus
+      if (cv.width * cv.height > area) { view = cv; area = cv.width * cv.height; }
+    }
+    // viser's notices sit at the 3D view's top left, 20em wide: in a narrow window they lay
+    // over the control panel's tabs. Keep them inside the view (at least 200 px wide).
+    const notes = document.querySelector('.mantine-Notifications-root[data-position="top-left"]');
+    if (view && notes) {
+      const room = view.getBoundingClientRect().right - notes.getBoundingClientRect().left - 12;
+      const w = Math.max(200, Math.min(320, room)) + "px";
+      if (notes.style.maxWidth !== w) {
+        notes.style.maxWidth = w;
+        notes.style.setProperty("--notifications-container-width", w);
+      }
     }
     const b = document.querySelector("[data-forbal-beat]");
     const now = performance.now();
@@ -172,7 +199,7 @@ class SafetyBar:
             )
             self.banner = gui.add_html(banner_html([Finding("warn", "Connecting…")], "", 0))
         # Bottom right of the 3D view: viser puts its own notices at the top.
-        self.panel.float(x=-12, y=-12, width=BAR_WIDTH_PX)
+        self.panel.float(x=-BAR_MARGIN_PX, y=-BAR_MARGIN_PX, width=BAR_WIDTH_PX)
         self.estop.on_click(lambda _e: self.press())
         self._html = ""
         self._beat = 0

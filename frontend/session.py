@@ -32,8 +32,8 @@ from frontend.panels.results import ResultsPanel
 from frontend.panels.run import RunPanel
 from frontend.panels.status import Header, StatusPanel
 from frontend.panels.teach import TeachPanel
-from frontend.plots import LivePlots
-from frontend.safety import SafetyBar, page_script, uuid_of
+from frontend.plots import PLOTS_MIN_WIDTH_PX, PLOTS_WIDTH_PX, LivePlots
+from frontend.safety import BAR_ROOM_W_PX, SafetyBar, page_script, uuid_of
 from frontend.waypoints import WaypointScene
 
 if TYPE_CHECKING:
@@ -123,6 +123,8 @@ class Session:
         )
         client.scene.on_click()(self._scene_click)
         self._build_gui()
+        self.plots_fit = 0  # 1: the plots' column narrowed for the 3D view, 2: minimized
+        client.camera.on_update(self._fit_layout)
 
     # ---------------------------------------------------------------------------- GUI
     def _build_gui(self) -> None:
@@ -157,7 +159,8 @@ class Session:
         with panel.add_tab("Balance"):
             self.balance = BalancePanel(self, gui)
         panel.dock_left()
-        panel.set_width(470)
+        panel.set_width(PLOTS_WIDTH_PX)
+        self.plot_panel = panel  # minimized while the wide comparison window is open
         gui.add_html(
             page_script(
                 {
@@ -178,6 +181,25 @@ class Session:
             self.ft,
             self.balance,
         )
+
+    def _fit_layout(self, camera: Any) -> None:
+        """Give a narrow window's 3D view room for the pinned safety bar: the live plots'
+        column narrows (to at least ``PLOTS_MIN_WIDTH_PX``) and, if that is not enough, is
+        minimized (its ``»`` brings it back). Otherwise the bar, floating at the view's bottom
+        right, would lie over the control panel's buttons."""
+        try:
+            view_w = int(camera.image_width)
+        except AssertionError:  # no camera report yet
+            return
+        short = BAR_ROOM_W_PX - view_w
+        if view_w <= 0 or short <= 0 or self.plots_fit >= 2:
+            return
+        if self.plots_fit == 0 and PLOTS_WIDTH_PX - short >= PLOTS_MIN_WIDTH_PX:
+            self.plot_panel.set_width(PLOTS_WIDTH_PX - short)
+            self.plots_fit = 1
+        else:
+            self.plot_panel.minimize()
+            self.plots_fit = 2
 
     # ------------------------------------------------------------------------ helpers
     def notify(self, title: str, body: str, *, error: bool = False, sticky: bool = False) -> None:

@@ -22,15 +22,19 @@ from frontend.compare import comparability, comparison_rows, robust_figures, tim
 from frontend.measured import measured_or_model, measured_rows
 from frontend.panels import assign, fmt, md_table
 from frontend.panels.experiments import ExperimentsPanel
-from frontend.plots import JOINT_COLORS, overlay_chart
+from frontend.plots import JOINT_COLORS, PLOTS_WIDTH_PX, overlay_chart
 
 if TYPE_CHECKING:
     from frontend.session import Session
 
 NO_RUN = "(no runs)"
-#: Size of the comparison window, px.
+#: Size of the comparison window, px (less where the 3D view is smaller).
 WIDE_WIDTH_PX = 860
 WIDE_HEIGHT_PX = 620
+#: Room the comparison window leaves at the 3D view's bottom for the pinned safety bar, px.
+BAR_ROOM_PX = 190
+#: Smallest comparison window, px.
+WIDE_MIN_PX = 320
 
 
 def parse_samples_csv(data: bytes) -> dict[str, NDArray[np.float64]]:
@@ -224,8 +228,7 @@ class ResultsPanel:
                 + [(f"B {j}", z, JOINT_COLORS[i % 5], True) for i, j in enumerate(joints)],
                 y_label="torque (N·m)",
             )
-        panel.float(x=20, y=20, width=WIDE_WIDTH_PX)
-        panel.set_height(WIDE_HEIGHT_PX)
+        self._place_wide(panel)
         if len(A.get("t_s", [])) < 2 or len(B.get("t_s", [])) < 2:
             return
         ta, tb = A["t_s"] - A["t_s"][0], B["t_s"] - B["t_s"][0]
@@ -240,10 +243,34 @@ class ResultsPanel:
         tau_b = [on_grid(tb, B[f"tau_meas_{j}_N_m"]) for j in joints]
         cmp_tau.data = (t, *tau_a, *tau_b)
 
+    def _place_wide(self, panel: Any) -> None:
+        """Float the comparison over the 3D view only: the live plots' column is minimized
+        while it is open (it makes the room), so the window covers neither the control panel's
+        tabs nor the pinned E-STOP below it."""
+        plots = getattr(self.s, "plot_panel", None)
+        if plots is not None:
+            plots.minimize()
+        width, height = WIDE_WIDTH_PX, WIDE_HEIGHT_PX
+        try:  # the 3D view's size, once the page has reported its camera
+            cam = self.s.client.camera
+            view_w, view_h = int(cam.image_width), int(cam.image_height)
+        except (AssertionError, AttributeError):
+            view_w = view_h = 0
+        if view_h > 0:
+            height = max(WIDE_MIN_PX, min(height, view_h - BAR_ROOM_PX))
+        if view_w > 0:  # the view widens by the plots' column, less its minimized strip
+            room = view_w + (PLOTS_WIDTH_PX - 40 if plots is not None else 0) - 24
+            width = max(WIDE_MIN_PX, min(width, room))
+        panel.float(x=12, y=12, width=width)
+        panel.set_height(height)
+
     def _close_wide(self) -> None:
         if self._wide is not None:
             self._wide.remove()
             self._wide = None
+            plots = getattr(self.s, "plot_panel", None)
+            if plots is not None and getattr(self.s, "plots_fit", 0) < 2:  # unless too narrow
+                plots.expand()
 
     def update(self, snap: dict[str, Any] | None) -> None:
         self.experiments.update(snap)

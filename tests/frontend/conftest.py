@@ -48,6 +48,8 @@ CHROMIUM_ARGS = [
 #: Waits for the page: generous (the machine is shared and Chromium renders WebGL in software)
 #: yet short enough that a failing test fails within a minute, not five.
 TIMEOUT_MS = 60_000
+#: The first build of a tab's page (its panels, the scene and the plots), under load.
+FIRST_PAGE_MS = 180_000
 #: The failure screenshot must not outlast the test itself (a page that draws no frames).
 SCREENSHOT_TIMEOUT_MS = 20_000
 
@@ -189,12 +191,18 @@ def browser(stack: Stack, request: Any) -> Iterator[Any]:
 
 
 def new_tab(stack: Stack, browser: Any) -> Any:
-    """A new browser tab on the console, once it is connected. (Viser's "software WebGL"
-    notice stays at the top left, over the plots, away from the controls on the right.)"""
+    """A new browser tab on the console, once it is connected, with viser's "software WebGL"
+    notice read and closed, as an operator does (in a narrow window it lies over the control
+    panel's tabs)."""
     page = browser.new_page()
     page.goto(stack.console_url)
-    page.get_by_role("button", name="E-STOP", exact=True).wait_for()
+    # Building a tab's page costs the software-WebGL browser about a minute on a loaded machine.
+    page.get_by_role("button", name="E-STOP", exact=True).wait_for(timeout=FIRST_PAGE_MS)
     page.get_by_text("● connected").first.wait_for()
+    notice = page.locator("#webgl-software-rendering")
+    with contextlib.suppress(Exception):  # shown only where WebGL runs on the CPU
+        notice.wait_for(timeout=10_000)
+    close_notices(page)
     return page
 
 
@@ -277,8 +285,16 @@ def take_control(page: Any) -> None:
     wait_text(page, "control: this tab")
 
 
+#: Is the element what a click at its centre hits (nothing lies over it)?
+_ON_TOP_JS = """(el) => {
+  const r = el.getBoundingClientRect();
+  const hit = document.elementFromPoint(r.left + r.width / 2, r.top + r.height / 2);
+  return !!hit && (hit === el || el.contains(hit));
+}"""
+
+
 def in_view(page: Any, locator: Any) -> bool:
-    """True if the element is visible and wholly inside the browser window."""
+    """True if the element is visible, wholly inside the browser window and not covered."""
     if not locator.is_visible():
         return False
     box = locator.bounding_box()
@@ -289,6 +305,7 @@ def in_view(page: Any, locator: Any) -> bool:
         and box["y"] >= 0
         and box["x"] + box["width"] <= vp["width"]
         and box["y"] + box["height"] <= vp["height"]
+        and locator.evaluate(_ON_TOP_JS)
     )
 
 

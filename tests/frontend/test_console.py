@@ -158,6 +158,9 @@ def test_bad_file_shows_its_error(stack: Stack, operator: Any, tmp_path: Path) -
     # The tab names the file, the row, the column and the rule, as the backend said them.
     wait_text(page, "row 3, column x_mm: 'abc' is not a number")
     assert page.get_by_text("broken.csv refused").count() >= 1
+    # viser's own "uploaded successfully" does not stand next to the refusal.
+    page.wait_for_timeout(1000)
+    assert page.get_by_text("File uploaded successfully.").filter(visible=True).count() == 0
     assert len(stack.api.programs()) == n_before  # nothing stored
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -86,7 +88,17 @@ def test_estop_stays_in_view_and_esc_stops_naming_the_tab(
     wait_until(lambda: other.get_by_text("E-STOP pressed").count() == 0, 30.0, "banner clears")
 
 
-def test_banner_says_the_state_is_late_while_the_backend_is_frozen(
+def control_pid(stack: Stack) -> int:
+    """The backend's control process (the child that runs the loop)."""
+    pid = stack.backend.pid
+    for children in Path(f"/proc/{pid}/task").glob("*/children"):
+        for child in children.read_text().split():
+            if b"backend.control.server" in Path(f"/proc/{child}/cmdline").read_bytes():
+                return int(child)
+    raise AssertionError(f"no control process under the backend (pid {pid})")
+
+
+def test_banner_says_the_state_is_late_then_the_backend_lost_while_it_is_frozen(
     stack: Stack, operator: Any
 ) -> None:
     page = operator
@@ -94,9 +106,48 @@ def test_banner_says_the_state_is_late_while_the_backend_is_frozen(
     os.kill(stack.backend.pid, signal.SIGSTOP)
     try:
         wait_text(page, "State late: the last update came", timeout_ms=30_000)
+        # The console's websocket keepalive (20 s ping, 20 s for the answer) then gives up.
+        wait_text(page, "Backend lost: no connection to", timeout_ms=120_000)
     finally:
         os.kill(stack.backend.pid, signal.SIGCONT)
-    wait_until(lambda: page.get_by_text("State late").count() == 0, 60.0, "the banner to clear")
+    wait_until(
+        lambda: (
+            page.get_by_text("State late").count() == 0
+            and page.get_by_text("Backend lost").count() == 0
+        ),
+        60.0,
+        "the banner to clear",
+    )
+    wait_text(page, "● connected")
+
+
+def test_banner_flags_a_degraded_loop(stack: Stack, operator: Any) -> None:
+    """A starved control loop (stopped 0.3 s of every 0.5 s, as a CPU hog would do it) is
+    named in the banner with its rate, and the banner clears once the loop is on time."""
+    page = operator
+    ctl = control_pid(stack)
+    done = threading.Event()
+
+    def starve() -> None:
+        while not done.is_set():
+            os.kill(ctl, signal.SIGSTOP)
+            time.sleep(0.3)
+            os.kill(ctl, signal.SIGCONT)
+            time.sleep(0.2)
+
+    hog = threading.Thread(target=starve, daemon=True)
+    hog.start()
+    try:
+        wait_text(page, "Control loop degraded:", timeout_ms=60_000)
+    finally:
+        done.set()
+        hog.join()
+        os.kill(ctl, signal.SIGCONT)
+    loop = stack.api.state()["loop"]
+    assert loop["rate_hz"] < 0.9 * loop["rate_target_hz"], loop  # what the banner said
+    wait_until(
+        lambda: page.get_by_text("Control loop degraded").count() == 0, 90.0, "the loop to recover"
+    )
 
 
 def test_a_viewer_sees_commands_disabled_and_takeover_asks_first(

@@ -33,6 +33,12 @@ def test_estop_in_view_in_long_tabs_and_keyboard_pitch(stack: Stack, operator: A
     a = page.get_by_role("button", name="pitch −", exact=True).bounding_box()
     b = page.get_by_role("button", name="pitch +", exact=True).bounding_box()
     assert abs(a["y"] - b["y"]) < 2 and b["x"] > a["x"] + a["width"] / 2
+    # The pinned bar, floating in the 3D view, lies over none of the control panel's buttons
+    # (in this narrow window the live plots' column makes room for it).
+    for name in ("pitch −", "yaw −", "yaw +"):
+        button = page.get_by_role("button", name=name, exact=True)
+        button.scroll_into_view_if_needed()
+        wait_until(lambda b=button: in_view(page, b), 30.0, f"{name} uncovered")
     scroll_panel_to_end(page, "Freedrive (hand guiding)")
     assert in_view(page, estop)
     tab(page, "Results")
@@ -49,6 +55,10 @@ def test_estop_in_view_in_long_tabs_and_keyboard_pitch(stack: Stack, operator: A
     # Esc is E-STOP here too.
     page.keyboard.press("Escape")
     wait_until(lambda: stack.api.state()["mode"] == "estop", 30.0, "e-stop")
+    # Its notice stays until reset, inside the 3D view: the tabs stay free to reach Reset.
+    page.get_by_text("The arm is stopped.").first.wait_for()
+    status = page.get_by_role("tab", name="Status", exact=True)
+    wait_until(lambda: in_view(page, status), 30.0, "the Status tab uncovered")
     tab(page, "Status")
     click(page, "Reset (after E-STOP / fault)")
     wait_until(lambda: stack.api.state()["mode"] == "idle", 30.0, "reset")

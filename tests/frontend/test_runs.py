@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from tests.frontend.conftest import Stack, choose, click, tab, wait_text, wait_until
+from tests.frontend.conftest import Stack, choose, click, in_view, tab, wait_text, wait_until
 
 #: Browser tests on a shared, loaded machine: generous.
 pytestmark = pytest.mark.timeout(2400)
@@ -86,13 +86,26 @@ def test_start_runs_to_completion_and_results_appear(
     wait_text(page, "reduction (p99)")
     wait_text(page, "– (B near 0)")
     assert page.get_by_text("different programs").count() == 0
+    # It has room where the plots were (their column is minimized meanwhile) and covers
+    # neither the control panel's tabs nor the pinned E-STOP.
+    window = page.locator("[data-floating-window]").filter(has_text="Close comparison")
+    wait_until(lambda: window.bounding_box()["width"] > 600, 30.0, "a wide comparison window")
+    assert in_view(page, page.get_by_role("button", name="E-STOP", exact=True))
+    for name in ("Status", "Program", "Results"):
+        assert in_view(page, page.get_by_role("tab", name=name, exact=True)), name
+    assert not page.get_by_text("Joint torques: measured vs model").first.is_visible()
+    click(page, "Close comparison")
+    wait_until(lambda: page.get_by_text("Comparison A vs B").count() == 0, 30.0, "closed")
+    page.get_by_text("Joint torques: measured vs model").first.wait_for()  # the plots are back
 
 
 def test_estop_stops_a_run(stack: Stack, operator: Any, tmp_path: Path) -> None:
     page = operator
     open_short_program(page, tmp_path, "estop")
     tab(page, "Run")
-    page.get_by_label("Repetitions", exact=True).fill("5")
+    # 30 repetitions (75 s): the E-STOP lands mid-run even when the loaded machine makes the
+    # click take many seconds.
+    page.get_by_label("Repetitions", exact=True).fill("30")
     start(page)
     wait_until(lambda: stack.api.state()["mode"] == "run", 30.0, "the run to start")
     click(page, "E-STOP")
@@ -102,6 +115,18 @@ def test_estop_stops_a_run(stack: Stack, operator: Any, tmp_path: Path) -> None:
     tab(page, "Status")
     click(page, "Reset (after E-STOP / fault)")
     wait_until(lambda: stack.api.state()["mode"] == "idle", 30.0, "reset")
+    # Compared with the first test's unbalanced run, the console says why the two are not
+    # comparable (another program, other repetitions, stopped) before any figure.
+    assert len(stack.api.runs()) >= 2, "the first test's runs"
+    tab(page, "Results")
+    choose(page, "A (e.g. balanced)", index=0)  # this run (newest first)
+    choose(page, "B (e.g. unbalanced)", index=1)
+    click(page, "Compare A with B")
+    wait_text(page, "Not comparable as they are")
+    wait_text(page, "different programs: A ran")
+    wait_text(page, "different repetitions: A 30, B 1")
+    wait_text(page, "run A did not complete")
+    click(page, "Close comparison")
 
 
 def test_second_tab_opened_mid_run_shows_the_run_and_cannot_move_the_arm(
