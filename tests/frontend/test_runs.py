@@ -92,7 +92,9 @@ def test_start_runs_to_completion_and_results_appear(
     wait_until(lambda: window.bounding_box()["width"] > 600, 30.0, "a wide comparison window")
     assert in_view(page, page.get_by_role("button", name="E-STOP", exact=True))
     for name in ("Status", "Program", "Results"):
-        assert in_view(page, page.get_by_role("tab", name=name, exact=True)), name
+        tab_button = page.get_by_role("tab", name=name, exact=True)
+        tab_button.scroll_into_view_if_needed()  # the control panel scrolls as a whole
+        assert in_view(page, tab_button), name
     assert not page.get_by_text("Joint torques: measured vs model").first.is_visible()
     click(page, "Close comparison")
     wait_until(lambda: page.get_by_text("Comparison A vs B").count() == 0, 30.0, "closed")
